@@ -113,6 +113,16 @@ code_enum! {
 }
 
 code_enum! {
+    /// Whether the controller closes the loop on the estimate or applies a constant torque.
+    LoopMode, "loop mode" {
+        /// PI slip control on the estimated optimal slip.
+        Closed = 0, "closed",
+        /// Constant torque, the largest that does not lock the wheel on the initial surface.
+        Open = 1, "open",
+    }
+}
+
+code_enum! {
     /// Severity of a [`Log`](crate::Log) sample (the levels of Foxglove's Log panel).
     LogLevel, "log level" {
         Debug = 1, "debug",

@@ -11,7 +11,7 @@
 mod codes;
 mod samples;
 
-pub use codes::{CodeError, LogLevel, Role, SurfaceCode, VariantCode};
+pub use codes::{CodeError, LogLevel, LoopMode, Role, SurfaceCode, VariantCode};
 pub use samples::{Command, Estimate, Log, Measurement, Timing, Truth, LOG_TEXT_CAPACITY};
 
 #[cfg(not(target_endian = "little"))]

@@ -1,1 +1,318 @@
+//! Brake controller (SPEC §9): PI on slip (paper eq. 22) with back-calculation anti-windup,
+//! output saturation and an actuator lag, or a constant torque in open loop. When the estimate
+//! is stale or invalid it tracks a conservative set point instead and says so.
 
+use slipstream_schemas::{Command, Estimate, LoopMode, Measurement};
+
+/// Length of one tick [s].
+const TICK_S: f64 = 1e-3;
+
+/// Gains and actuator of the PI slip controller.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ControllerProfile {
+    pub name: &'static str,
+    /// Proportional gain K_P on the slip error.
+    pub kp: f64,
+    /// Integral gain K_I.
+    pub ki: f64,
+    /// Back-calculation gain of the anti-windup.
+    pub kb: f64,
+    /// Saturation of the normalised output.
+    pub output_min: f64,
+    pub output_max: f64,
+    /// Added to the saturated output before scaling.
+    pub output_offset: f64,
+    /// Torque of a normalised output of 1 [N·m].
+    pub torque_scale_nm: f64,
+    /// Time constant of the actuator lag 1 / (τ s + 1) [s].
+    pub actuator_tau_s: f64,
+}
+
+impl ControllerProfile {
+    /// The authors' gains.
+    pub const AUTHORS: Self = Self {
+        name: "authors",
+        kp: 0.5,
+        ki: 20.0,
+        kb: 5.0,
+        output_min: -0.5,
+        output_max: 0.5,
+        output_offset: 0.5,
+        torque_scale_nm: 3764.0,
+        actuator_tau_s: 0.04,
+    };
+    /// Same structure, gains chosen by measurement: the stops with the true λ* as set point come
+    /// closest to the ideal (see `tests/closed_loop.rs`).
+    pub const TUNED: Self = Self { name: "tuned", kp: 1.0, ki: 10.0, ..Self::AUTHORS };
+    /// The profile used unless another is asked for.
+    pub const DEFAULT: Self = Self::TUNED;
+    /// Every named profile.
+    pub const ALL: &'static [Self] = &[Self::TUNED, Self::AUTHORS];
+
+    /// The profile of a name; the error lists the names.
+    pub fn from_name(name: &str) -> Result<Self, ControllerError> {
+        Self::ALL.iter().find(|p| p.name == name).copied().ok_or_else(|| ControllerError::UnknownProfile {
+            name: name.to_owned(),
+            valid: Self::ALL.iter().map(|p| p.name).collect::<Vec<_>>().join(", "),
+        })
+    }
+}
+
+/// Everything that defines a controller.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ControllerConfig {
+    pub profile: ControllerProfile,
+    pub mode: LoopMode,
+    /// Constant torque of open loop [N·m].
+    pub open_loop_torque_nm: f64,
+    /// Set point tracked when the estimate is stale or invalid: low enough to hold on snow.
+    pub fallback_slip: f64,
+    /// An estimate older than this many ticks is stale.
+    pub max_estimate_age_ticks: u64,
+    /// Wheel radius, to compute the measured slip [m].
+    pub wheel_radius_m: f64,
+}
+
+impl ControllerConfig {
+    pub const DEFAULT_FALLBACK_SLIP: f64 = 0.05;
+    pub const DEFAULT_MAX_ESTIMATE_AGE_TICKS: u64 = 5;
+
+    /// Closed loop with the default profile.
+    pub fn closed_loop(wheel_radius_m: f64) -> Self {
+        Self {
+            profile: ControllerProfile::DEFAULT,
+            mode: LoopMode::Closed,
+            open_loop_torque_nm: 0.0,
+            fallback_slip: Self::DEFAULT_FALLBACK_SLIP,
+            max_estimate_age_ticks: Self::DEFAULT_MAX_ESTIMATE_AGE_TICKS,
+            wheel_radius_m,
+        }
+    }
+
+    /// Open loop with a constant torque.
+    pub fn open_loop(wheel_radius_m: f64, torque_nm: f64) -> Self {
+        Self { mode: LoopMode::Open, open_loop_torque_nm: torque_nm, ..Self::closed_loop(wheel_radius_m) }
+    }
+}
+
+/// A controller configuration that cannot work.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ControllerError {
+    #[error("unknown controller profile `{name}`; valid: {valid}")]
+    UnknownProfile { name: String, valid: String },
+    #[error("controller setting `{field}` = {value} is out of range: {expected}")]
+    OutOfRange { field: &'static str, value: f64, expected: &'static str },
+}
+
+/// Why the controller is not tracking the estimate.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FallbackReason {
+    /// No estimate has arrived yet.
+    NoEstimate,
+    /// The newest estimate is older than the allowed age.
+    Stale { age_ticks: u64 },
+    /// The estimator flagged its estimate invalid or it is not a slip.
+    Invalid,
+    /// The measurement gives no usable slip.
+    BadMeasurement,
+}
+
+/// A change worth logging.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ControllerEvent {
+    FallbackEntered(FallbackReason),
+    FallbackLeft,
+}
+
+/// The controller's answer at a tick.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ControllerOutput {
+    pub command: Command,
+    /// Set when the controller entered or left its fallback this tick.
+    pub event: Option<ControllerEvent>,
+}
+
+/// The brake controller.
+#[derive(Debug, Clone)]
+pub struct SlipController {
+    config: ControllerConfig,
+    integrator: f64,
+    torque_nm: f64,
+    actuator_alpha: f64,
+    in_fallback: bool,
+}
+
+impl SlipController {
+    pub fn new(config: ControllerConfig) -> Result<Self, ControllerError> {
+        let check = |field, value: f64, ok: bool, expected| {
+            if ok && value.is_finite() { Ok(()) } else { Err(ControllerError::OutOfRange { field, value, expected }) }
+        };
+        let p = &config.profile;
+        check("kp", p.kp, p.kp >= 0.0, "≥ 0")?;
+        check("ki", p.ki, p.ki >= 0.0, "≥ 0")?;
+        check("kb", p.kb, p.kb >= 0.0, "≥ 0")?;
+        check("actuator_tau_s", p.actuator_tau_s, p.actuator_tau_s > 0.0, "> 0")?;
+        check("output_max", p.output_max, p.output_max > p.output_min, "above output_min")?;
+        check("fallback_slip", config.fallback_slip, config.fallback_slip > 0.0 && config.fallback_slip < 1.0, "in (0, 1)")?;
+        check("open_loop_torque_nm", config.open_loop_torque_nm, config.open_loop_torque_nm >= 0.0, "≥ 0")?;
+        check("wheel_radius_m", config.wheel_radius_m, config.wheel_radius_m > 0.0, "> 0")?;
+        Ok(Self {
+            actuator_alpha: 1.0 - (-TICK_S / p.actuator_tau_s).exp(),
+            config,
+            integrator: 0.0,
+            torque_nm: 0.0,
+            in_fallback: false,
+        })
+    }
+
+    pub fn config(&self) -> &ControllerConfig {
+        &self.config
+    }
+
+    /// Tick k: measurement k and the newest estimate in, command k out.
+    #[inline]
+    pub fn step(&mut self, measurement: &Measurement, estimate: Option<&Estimate>) -> ControllerOutput {
+        let p = self.config.profile;
+        let slip = 1.0 - self.config.wheel_radius_m * measurement.wheel_speed_radps / measurement.speed_mps;
+        let slip_ok = slip.is_finite() && measurement.speed_mps > 0.0;
+
+        let mut set_point = self.config.fallback_slip;
+        let mut fallback = None;
+        let mut estimate_tick = 0;
+        match estimate {
+            None => fallback = Some(FallbackReason::NoEstimate),
+            Some(e) => {
+                estimate_tick = e.tick;
+                let age_ticks = measurement.tick.saturating_sub(e.tick);
+                if age_ticks > self.config.max_estimate_age_ticks {
+                    fallback = Some(FallbackReason::Stale { age_ticks });
+                } else if e.valid == 0 || !(e.optimal_slip > 0.0 && e.optimal_slip < 1.0) {
+                    fallback = Some(FallbackReason::Invalid);
+                } else {
+                    set_point = e.optimal_slip;
+                }
+            }
+        }
+        if !slip_ok {
+            fallback = Some(FallbackReason::BadMeasurement);
+        }
+
+        let (slip_error, demand_nm) = match self.config.mode {
+            LoopMode::Open => (if slip_ok { set_point - slip } else { 0.0 }, self.config.open_loop_torque_nm),
+            LoopMode::Closed if !slip_ok => {
+                // Without a slip there is nothing to regulate: hold the integrator.
+                let output = self.integrator.clamp(p.output_min, p.output_max);
+                (0.0, (output + p.output_offset) * p.torque_scale_nm)
+            }
+            LoopMode::Closed => {
+                let error = set_point - slip;
+                let output = p.kp * error + self.integrator;
+                let saturated = output.clamp(p.output_min, p.output_max);
+                // Back-calculation: the integrator unwinds by how far the output is saturated.
+                self.integrator += TICK_S * (p.ki * error + p.kb * (saturated - output));
+                (error, (saturated + p.output_offset) * p.torque_scale_nm)
+            }
+        };
+        self.torque_nm += self.actuator_alpha * (demand_nm - self.torque_nm);
+
+        let event = match (fallback, self.in_fallback) {
+            (Some(reason), false) => Some(ControllerEvent::FallbackEntered(reason)),
+            (None, true) => Some(ControllerEvent::FallbackLeft),
+            _ => None,
+        };
+        // Open loop never tracks the estimate, so missing estimates are not a fallback there.
+        let fallback_active = fallback.is_some() && self.config.mode == LoopMode::Closed;
+        self.in_fallback = fallback.is_some();
+        ControllerOutput {
+            command: Command {
+                tick: measurement.tick,
+                t_ns: measurement.t_ns,
+                estimate_tick,
+                torque_nm: self.torque_nm,
+                set_point,
+                slip_error,
+                integrator: self.integrator,
+                fallback: u32::from(fallback_active),
+                open_loop: u32::from(self.config.mode == LoopMode::Open),
+            },
+            event: if self.config.mode == LoopMode::Closed { event } else { None },
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn measurement(tick: u64, slip: f64) -> Measurement {
+        Measurement { tick, t_ns: tick * 1_000_000, speed_mps: 50.0, wheel_speed_radps: 50.0 * (1.0 - slip) / 0.3, torque_nm: 0.0 }
+    }
+
+    fn estimate(tick: u64, optimal_slip: f64) -> Estimate {
+        Estimate { tick, optimal_slip, valid: 1, ..Estimate::default() }
+    }
+
+    #[test]
+    fn saturates_and_does_not_wind_up() {
+        let mut c = SlipController::new(ControllerConfig::closed_loop(0.3)).unwrap();
+        // Slip far below the set point for a long time: output saturates at the top.
+        for k in 0..5000 {
+            c.step(&measurement(k, 0.0), Some(&estimate(k, 0.9)));
+        }
+        let out = c.step(&measurement(5000, 0.0), Some(&estimate(5000, 0.9)));
+        assert!((out.command.torque_nm - 3764.0).abs() < 1e-6, "{out:?}");
+        // The integrator settles where back-calculation balances the error,
+        // I = u_max − K_P e + K_I e / K_b, instead of growing to K_I e t = 45 over 5 s.
+        let p = ControllerProfile::DEFAULT;
+        let balance = p.output_max - p.kp * 0.9 + p.ki * 0.9 / p.kb;
+        assert!((out.command.integrator - balance).abs() < 1e-6, "{out:?}");
+        // As soon as the error reverses, the torque comes down within a few actuator lags.
+        for k in 5001..5300 {
+            c.step(&measurement(k, 0.9), Some(&estimate(k, 0.1)));
+        }
+        let out = c.step(&measurement(5300, 0.9), Some(&estimate(5300, 0.1)));
+        assert!(out.command.torque_nm < 10.0, "{out:?}");
+    }
+
+    #[test]
+    fn stale_or_invalid_estimates_fall_back_and_say_so() {
+        let mut c = SlipController::new(ControllerConfig::closed_loop(0.3)).unwrap();
+        let out = c.step(&measurement(0, 0.0), None);
+        assert_eq!(out.event, Some(ControllerEvent::FallbackEntered(FallbackReason::NoEstimate)));
+        assert_eq!(out.command.fallback, 1);
+        assert_eq!(out.command.set_point, ControllerConfig::DEFAULT_FALLBACK_SLIP);
+        let out = c.step(&measurement(1, 0.0), Some(&estimate(1, 0.17)));
+        assert_eq!(out.event, Some(ControllerEvent::FallbackLeft));
+        assert_eq!((out.command.fallback, out.command.set_point), (0, 0.17));
+        let out = c.step(&measurement(7, 0.0), Some(&estimate(1, 0.17)));
+        assert_eq!(out.event, Some(ControllerEvent::FallbackEntered(FallbackReason::Stale { age_ticks: 6 })));
+        let mut bad = estimate(8, 0.17);
+        bad.valid = 0;
+        let out = c.step(&measurement(8, 0.0), Some(&bad));
+        assert_eq!((out.command.fallback, out.event), (1, None));
+        let nan = estimate(9, f64::NAN);
+        let out = c.step(&measurement(9, 0.0), Some(&nan));
+        assert!(out.command.torque_nm.is_finite() && out.command.set_point == ControllerConfig::DEFAULT_FALLBACK_SLIP);
+    }
+
+    #[test]
+    fn open_loop_applies_the_constant_torque_through_the_actuator() {
+        let mut c = SlipController::new(ControllerConfig::open_loop(0.3, 2000.0)).unwrap();
+        let first = c.step(&measurement(0, 0.0), None).command;
+        assert!(first.torque_nm > 0.0 && first.torque_nm < 100.0, "{first:?}");
+        let mut last = first;
+        for k in 1..400 {
+            last = c.step(&measurement(k, 0.0), None).command;
+        }
+        assert!((last.torque_nm - 2000.0).abs() < 1.0, "{last:?}");
+        assert_eq!((last.open_loop, last.fallback), (1, 0));
+    }
+
+    #[test]
+    fn bad_settings_are_refused() {
+        let mut cfg = ControllerConfig::closed_loop(0.3);
+        cfg.fallback_slip = 1.5;
+        assert!(matches!(SlipController::new(cfg), Err(ControllerError::OutOfRange { field: "fallback_slip", .. })));
+        assert!(ControllerProfile::from_name("aggressive").unwrap_err().to_string().contains("tuned, authors"));
+    }
+}

@@ -1,1 +1,17 @@
+//! From sensor readings to an optimal-slip set point (SPEC §6–§7).
+//!
+//! The [`InverseModel`] turns each measurement into a (λ̂, μ̂) pair; a variant implementing
+//! [`OptimalSlipEstimator`] turns the pairs into λ̂*; the [`Estimator`] pipeline chains the two
+//! with the output low-pass filter and produces the `/estimator/estimate` sample. The live
+//! estimator process, replay and the tests all run this same code.
 
+mod config;
+pub mod filters;
+mod inverse;
+mod pipeline;
+pub mod variants;
+
+pub use config::{BuildError, EstimatorConfig};
+pub use inverse::{InverseModel, InverseModelConfig, SlipFriction};
+pub use pipeline::Estimator;
+pub use variants::{EstimatorInput, OptimalSlipEstimator, RawEstimate};

@@ -1,0 +1,79 @@
+//! Variants as named configurations of the one estimator pipeline.
+
+use crate::variants::{FixedSetPoint, GroundTruth, OptimalSlipEstimator, Rls, RlsConfig};
+use crate::{Estimator, InverseModelConfig};
+use slipstream_plant::Vehicle;
+use slipstream_schemas::VariantCode;
+
+/// Everything that defines an estimator: the variant and its settings.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EstimatorConfig {
+    pub variant: VariantCode,
+    pub inverse_model: InverseModelConfig,
+    /// Set point of the `fixed` variant.
+    pub fixed_slip: f64,
+    pub rls: RlsConfig,
+    /// Time constant of the output low-pass 1 / (τ s + 1); `None` leaves the output unfiltered.
+    pub output_filter_tau_s: Option<f64>,
+}
+
+/// Why an estimator could not be built.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum BuildError {
+    #[error("estimator variant `{0}` is not available in this build; available: {list}", list = EstimatorConfig::available_names().join(", "))]
+    Unavailable(VariantCode),
+    #[error("fixed set point {0} must be a slip in (0, 1)")]
+    FixedSlip(f64),
+    #[error("output filter time constant {0} s must be finite and positive")]
+    FilterTau(f64),
+}
+
+impl EstimatorConfig {
+    /// Output filter of the authors (SPEC §7), applied to `rls` and the unfiltered networks.
+    pub const OUTPUT_FILTER_TAU_S: f64 = 0.15;
+    /// Default set point of `fixed`: a typical fixed-slip anti-skid target.
+    pub const DEFAULT_FIXED_SLIP: f64 = 0.1;
+
+    /// The default configuration of a variant.
+    pub fn for_variant(variant: VariantCode) -> Self {
+        let filtered = matches!(variant, VariantCode::Rls | VariantCode::MlpS | VariantCode::MlpD);
+        Self {
+            variant,
+            inverse_model: InverseModelConfig::default(),
+            fixed_slip: Self::DEFAULT_FIXED_SLIP,
+            rls: RlsConfig::default(),
+            output_filter_tau_s: filtered.then_some(Self::OUTPUT_FILTER_TAU_S),
+        }
+    }
+
+    /// Variants this build can run.
+    pub fn available() -> &'static [VariantCode] {
+        &[VariantCode::Gt, VariantCode::Fixed, VariantCode::Rls]
+    }
+
+    /// Names of [`EstimatorConfig::available`].
+    pub fn available_names() -> Vec<&'static str> {
+        Self::available().iter().map(|v| v.name()).collect()
+    }
+
+    /// Builds the estimator for a vehicle (the inverse model needs its parameters).
+    pub fn build(&self, vehicle: Vehicle) -> Result<Estimator, BuildError> {
+        if let Some(tau) = self.output_filter_tau_s {
+            if !(tau.is_finite() && tau > 0.0) {
+                return Err(BuildError::FilterTau(tau));
+            }
+        }
+        let core: Box<dyn OptimalSlipEstimator> = match self.variant {
+            VariantCode::Gt => Box::new(GroundTruth),
+            VariantCode::Fixed => {
+                if !(self.fixed_slip > 0.0 && self.fixed_slip < 1.0) {
+                    return Err(BuildError::FixedSlip(self.fixed_slip));
+                }
+                Box::new(FixedSetPoint { slip: self.fixed_slip })
+            }
+            VariantCode::Rls => Box::new(Rls::new(self.rls)),
+            other => return Err(BuildError::Unavailable(other)),
+        };
+        Ok(Estimator::new(vehicle, self.inverse_model, core, self.output_filter_tau_s))
+    }
+}

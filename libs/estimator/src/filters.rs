@@ -1,0 +1,132 @@
+//! Discrete filters of the estimator, exact (zero-order-hold) discretisations at the tick rate.
+
+/// First-order low-pass 1 / (τ s + 1) (SPEC §7 output filter, τ = 0.15 s).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LowPass {
+    alpha: f64,
+    state: Option<f64>,
+}
+
+impl LowPass {
+    /// A filter with time constant `tau_s` sampled every `dt_s`.
+    pub fn new(tau_s: f64, dt_s: f64) -> Self {
+        Self { alpha: 1.0 - (-dt_s / tau_s).exp(), state: None }
+    }
+
+    /// Feeds one sample and returns the output. The first sample sets the state, so the output
+    /// does not start with a transient from zero.
+    #[inline]
+    pub fn update(&mut self, input: f64) -> f64 {
+        let y = match self.state {
+            None => input,
+            Some(y) => y + self.alpha * (input - y),
+        };
+        self.state = Some(y);
+        y
+    }
+
+    /// The last output, if any sample was fed.
+    pub fn value(&self) -> Option<f64> {
+        self.state
+    }
+
+    pub fn reset(&mut self) {
+        self.state = None;
+    }
+}
+
+/// Band-limited differentiator s / (τ s + 1)² (the authors' τ = 0.01 s), realised as two
+/// cascaded first-order lags x₁ = u / (τ s + 1), x₂ = x₁ / (τ s + 1), whose derivative is
+/// ẋ₂ = (x₁ − x₂) / τ. It gives the derivative and the twice-lagged input, so a signal combined
+/// with a derivative can be delayed by the same filter.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BandLimitedDifferentiator {
+    a: f64,
+    b1: f64,
+    c: f64,
+    d: f64,
+    inv_tau: f64,
+    x1: f64,
+    x2: f64,
+    primed: bool,
+}
+
+/// Output of a [`BandLimitedDifferentiator`] step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Filtered {
+    /// The input passed through 1 / (τ s + 1)².
+    pub value: f64,
+    /// The input passed through s / (τ s + 1)².
+    pub derivative: f64,
+}
+
+impl BandLimitedDifferentiator {
+    pub fn new(tau_s: f64, dt_s: f64) -> Self {
+        let a = (-dt_s / tau_s).exp();
+        let r = dt_s / tau_s;
+        Self { a, b1: 1.0 - a, c: r * a, d: 1.0 - a - r * a, inv_tau: 1.0 / tau_s, x1: 0.0, x2: 0.0, primed: false }
+    }
+
+    /// Feeds one sample. The first sample sets both states, as if the input had been constant
+    /// before: the derivative starts at zero instead of with a spike.
+    #[inline]
+    pub fn update(&mut self, input: f64) -> Filtered {
+        if !self.primed {
+            self.x1 = input;
+            self.x2 = input;
+            self.primed = true;
+        } else {
+            let x1 = self.a * self.x1 + self.b1 * input;
+            self.x2 = self.a * self.x2 + self.c * self.x1 + self.d * input;
+            self.x1 = x1;
+        }
+        Filtered { value: self.x2, derivative: (self.x1 - self.x2) * self.inv_tau }
+    }
+
+    pub fn reset(&mut self) {
+        self.primed = false;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn differentiator_recovers_the_slope_of_a_ramp_and_a_sine() {
+        let mut d = BandLimitedDifferentiator::new(0.01, 1e-3);
+        let mut out = Filtered { value: 0.0, derivative: 0.0 };
+        for k in 0..1000 {
+            out = d.update(3.0 - 2.5 * k as f64 * 1e-3);
+        }
+        // The sampled (staircase) input leaves a ripple of a fraction of a percent.
+        assert!((out.derivative + 2.5).abs() < 5e-3, "{out:?}");
+        // A ramp lags by 2τ through (τ s + 1)², give or take the half tick of the sampling.
+        let lag_s = (3.0 - out.value) / 2.5;
+        assert!((0.999 - lag_s - 0.02).abs() <= 1e-3, "{out:?}");
+
+        // A slow sine (1 Hz) is differentiated with a small phase lag only.
+        let mut d = BandLimitedDifferentiator::new(0.01, 1e-3);
+        let w = 2.0 * std::f64::consts::PI;
+        let mut worst: f64 = 0.0;
+        for k in 0..3000 {
+            let t = k as f64 * 1e-3;
+            let out = d.update((w * t).sin());
+            if t > 1.0 {
+                worst = worst.max((out.derivative - w * (w * (t - 0.02)).cos()).abs());
+            }
+        }
+        assert!(worst < 0.02 * w, "worst error {worst}");
+    }
+
+    #[test]
+    fn low_pass_has_the_time_constant() {
+        let mut lp = LowPass::new(0.15, 1e-3);
+        lp.update(0.0);
+        let mut y = 0.0;
+        for _ in 0..150 {
+            y = lp.update(1.0);
+        }
+        assert!((y - (1.0 - (-1.0f64).exp())).abs() < 1e-9, "{y}");
+    }
+}

@@ -1,0 +1,95 @@
+//! Inverse model: (λ̂, μ̂) from measured speeds and torque (SPEC §6).
+
+use crate::filters::BandLimitedDifferentiator;
+use slipstream_plant::{Vehicle, TICK_S};
+use slipstream_schemas::Measurement;
+
+/// Settings of the inverse model.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct InverseModelConfig {
+    /// Time constant τ of the differentiator s / (τ s + 1)² [s].
+    pub differentiator_tau_s: f64,
+    /// Weight of the wheel equation (J ω̇ + T_b) / r in the force estimate; the vehicle
+    /// equation −M v̇ gets the rest. The authors average the two (0.5).
+    pub wheel_equation_weight: f64,
+    /// Below this measured ground speed the slip is not defined well enough to use.
+    pub min_speed_mps: f64,
+}
+
+impl Default for InverseModelConfig {
+    fn default() -> Self {
+        Self { differentiator_tau_s: 0.01, wheel_equation_weight: 0.5, min_speed_mps: 1.0 }
+    }
+}
+
+/// A reconstructed (slip, friction) pair.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SlipFriction {
+    /// λ̂ = 1 − r ω / v of the measurement.
+    pub slip: f64,
+    /// μ̂ = F̂_x / F_z.
+    pub friction: f64,
+    /// Whether the measurement could be inverted (finite, above the minimum speed).
+    pub valid: bool,
+}
+
+/// Turns measurements into (λ̂, μ̂). The torque goes through the same lag as the derivatives so
+/// that J ω̇ + T_b combines signals of the same age.
+#[derive(Debug, Clone)]
+pub struct InverseModel {
+    vehicle: Vehicle,
+    config: InverseModelConfig,
+    speed: BandLimitedDifferentiator,
+    wheel_speed: BandLimitedDifferentiator,
+    torque: BandLimitedDifferentiator,
+    last: SlipFriction,
+}
+
+impl InverseModel {
+    pub fn new(vehicle: Vehicle, config: InverseModelConfig) -> Self {
+        let filter = || BandLimitedDifferentiator::new(config.differentiator_tau_s, TICK_S);
+        Self {
+            vehicle,
+            config,
+            speed: filter(),
+            wheel_speed: filter(),
+            torque: filter(),
+            last: SlipFriction { slip: 0.0, friction: 0.0, valid: false },
+        }
+    }
+
+    pub fn vehicle(&self) -> &Vehicle {
+        &self.vehicle
+    }
+
+    /// Feeds tick k's measurement. An invalid measurement leaves the filters untouched and
+    /// returns the last pair flagged invalid.
+    #[inline]
+    pub fn update(&mut self, m: &Measurement) -> SlipFriction {
+        let usable = m.speed_mps.is_finite()
+            && m.wheel_speed_radps.is_finite()
+            && m.torque_nm.is_finite()
+            && m.speed_mps >= self.config.min_speed_mps;
+        if !usable {
+            self.last.valid = false;
+            return self.last;
+        }
+        let v = &self.vehicle;
+        let speed = self.speed.update(m.speed_mps);
+        let wheel = self.wheel_speed.update(m.wheel_speed_radps);
+        let torque = self.torque.update(m.torque_nm);
+        let force_vehicle_n = -v.mass_kg * speed.derivative;
+        let force_wheel_n = (v.wheel_inertia_kgm2 * wheel.derivative + torque.value) / v.wheel_radius_m;
+        let w = self.config.wheel_equation_weight;
+        let friction = (w * force_wheel_n + (1.0 - w) * force_vehicle_n) / v.normal_force_n;
+        self.last = SlipFriction { slip: v.slip(m.speed_mps, m.wheel_speed_radps), friction, valid: true };
+        self.last
+    }
+
+    pub fn reset(&mut self) {
+        self.speed.reset();
+        self.wheel_speed.reset();
+        self.torque.reset();
+        self.last = SlipFriction { slip: 0.0, friction: 0.0, valid: false };
+    }
+}

@@ -1,0 +1,58 @@
+//! The estimator interface and its variants (SPEC §7).
+
+mod fixed;
+mod gt;
+mod rls;
+
+pub use fixed::FixedSetPoint;
+pub use gt::GroundTruth;
+pub use rls::{PeakFinder, Rls, RlsConfig};
+
+use slipstream_schemas::VariantCode;
+
+/// What a variant sees at a tick.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EstimatorInput {
+    pub tick: u64,
+    pub t_ns: u64,
+    /// λ̂ from the inverse model.
+    pub slip: f64,
+    /// μ̂ from the inverse model.
+    pub friction: f64,
+    /// Whether (λ̂, μ̂) is usable.
+    pub valid: bool,
+    /// The plant's true λ*, offered to the `gt` reference variant only; NaN when unknown.
+    pub true_optimal_slip: f64,
+}
+
+/// What a variant answers at a tick, before the output filter.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RawEstimate {
+    /// λ̂*.
+    pub optimal_slip: f64,
+    /// Uncertainty of λ̂*; NaN when the variant has none.
+    pub sigma: f64,
+    /// Whether λ̂* may be used as set point.
+    pub valid: bool,
+}
+
+impl RawEstimate {
+    /// No usable estimate.
+    pub const INVALID: Self = Self { optimal_slip: f64::NAN, sigma: f64::NAN, valid: false };
+}
+
+/// One estimator of the optimal slip, fed one (λ̂, μ̂) pair per tick.
+///
+/// Variants that work on a slower clock (the learned ones take a sample every 5 ms) keep their
+/// own schedule inside `estimate` and repeat their latest answer between updates. The real-time
+/// path calls `estimate` once per tick and it must not allocate.
+pub trait OptimalSlipEstimator: Send {
+    /// Which variant this is.
+    fn variant(&self) -> VariantCode;
+
+    /// Consumes tick k's pair and returns λ̂* for tick k.
+    fn estimate(&mut self, input: &EstimatorInput) -> RawEstimate;
+
+    /// Back to the state before the first tick.
+    fn reset(&mut self);
+}

@@ -1,0 +1,235 @@
+//! `rls`: recursive least squares on a linearly parametrised friction curve
+//! μ ≈ H(λ) θ, H(λ) = [1, λ, e^(−4.99λ), e^(−18.43λ), e^(−65.62λ)] (de Castro et al. 2011,
+//! paper §4), with λ̂* the peak of the fitted curve.
+
+use super::{EstimatorInput, OptimalSlipEstimator, RawEstimate};
+use nalgebra::{SMatrix, SVector};
+use slipstream_schemas::VariantCode;
+
+type Vector5 = SVector<f64, 5>;
+type Matrix5 = SMatrix<f64, 5, 5>;
+
+/// Decay rates of the exponential regressors.
+const RATES: [f64; 3] = [4.99, 18.43, 65.62];
+
+/// Settings of the RLS estimator (authors' values by default).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RlsConfig {
+    /// Forgetting factor.
+    pub forgetting: f64,
+    /// Initial covariance P0 = p0 · I.
+    pub initial_covariance: f64,
+    /// Initial parameters θ0.
+    pub initial_parameters: [f64; 5],
+}
+
+impl Default for RlsConfig {
+    fn default() -> Self {
+        Self { forgetting: 0.999, initial_covariance: 20.0, initial_parameters: [0.61, -0.225, 0.09, -0.595, -0.125] }
+    }
+}
+
+/// The regressor H(λ).
+#[inline]
+fn regressor(slip: f64) -> Vector5 {
+    Vector5::new(1.0, slip, (-RATES[0] * slip).exp(), (-RATES[1] * slip).exp(), (-RATES[2] * slip).exp())
+}
+
+/// Finds the peak of H(λ) θ on [0, 1] without a fine scan: the curve is evaluated on a coarse
+/// grid whose regressors are computed once, and the best grid point is refined by safeguarded
+/// Newton steps on the curve's derivative inside its bracket.
+#[derive(Debug, Clone)]
+pub struct PeakFinder {
+    grid: Vec<Vector5>,
+}
+
+impl PeakFinder {
+    /// Grid intervals: fine enough that the bracket holds one peak of the smooth fitted curve.
+    const INTERVALS: usize = 100;
+
+    pub fn new() -> Self {
+        let n = Self::INTERVALS;
+        Self { grid: (0..=n).map(|i| regressor(i as f64 / n as f64)).collect() }
+    }
+
+    /// Slip in [0, 1] that maximises H(λ) θ.
+    pub fn peak(&self, theta: &Vector5) -> f64 {
+        let n = Self::INTERVALS;
+        let mut best = 0;
+        let mut best_value = f64::NEG_INFINITY;
+        for (i, h) in self.grid.iter().enumerate() {
+            let value = h.dot(theta);
+            if value > best_value {
+                best_value = value;
+                best = i;
+            }
+        }
+        let step = 1.0 / n as f64;
+        let (mut lo, mut hi) = (best.saturating_sub(1) as f64 * step, (best + 1).min(n) as f64 * step);
+        let mut x = best as f64 * step;
+        for _ in 0..12 {
+            let (d1, d2) = derivatives(theta, x);
+            if d1 > 0.0 {
+                lo = x;
+            } else {
+                hi = x;
+            }
+            // Newton on f' = 0 where the curve is concave, bisection of the bracket elsewhere.
+            let newton = x - d1 / d2;
+            let next = if d2 < 0.0 && newton > lo && newton < hi { newton } else { 0.5 * (lo + hi) };
+            let done = (next - x).abs() < 1e-10;
+            x = next;
+            if done {
+                break;
+            }
+        }
+        if regressor(x).dot(theta) >= best_value { x } else { best as f64 * step }
+    }
+}
+
+impl Default for PeakFinder {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+/// First and second derivative of H(λ) θ.
+#[inline]
+fn derivatives(theta: &Vector5, slip: f64) -> (f64, f64) {
+    let mut d1 = theta[1];
+    let mut d2 = 0.0;
+    for (j, rate) in RATES.iter().enumerate() {
+        let term = theta[2 + j] * (-rate * slip).exp();
+        d1 -= rate * term;
+        d2 += rate * rate * term;
+    }
+    (d1, d2)
+}
+
+/// The RLS estimator.
+#[derive(Debug, Clone)]
+pub struct Rls {
+    config: RlsConfig,
+    theta: Vector5,
+    covariance: Matrix5,
+    peaks: PeakFinder,
+    optimal_slip: f64,
+}
+
+impl Rls {
+    pub fn new(config: RlsConfig) -> Self {
+        let theta = Vector5::from(config.initial_parameters);
+        let peaks = PeakFinder::new();
+        let optimal_slip = peaks.peak(&theta);
+        Self { config, theta, covariance: Matrix5::identity() * config.initial_covariance, peaks, optimal_slip }
+    }
+
+    /// Current parameter estimate θ.
+    pub fn parameters(&self) -> [f64; 5] {
+        self.theta.into()
+    }
+
+    /// One RLS update with the pair (λ, μ).
+    #[inline]
+    fn update(&mut self, slip: f64, friction: f64) {
+        let h = regressor(slip);
+        let ph = self.covariance * h;
+        let denominator = self.config.forgetting + h.dot(&ph);
+        let gain = ph / denominator;
+        let innovation = friction - h.dot(&self.theta);
+        let theta = self.theta + gain * innovation;
+        let covariance = (self.covariance - gain * ph.transpose()) / self.config.forgetting;
+        // A non-finite update (a wild pair) would poison the fit for good: keep the old one.
+        if theta.iter().all(|x| x.is_finite()) && covariance.iter().all(|x| x.is_finite()) {
+            self.theta = theta;
+            // Symmetrise to keep rounding from breaking P = Pᵀ over thousands of updates.
+            self.covariance = (covariance + covariance.transpose()) * 0.5;
+        }
+    }
+}
+
+impl OptimalSlipEstimator for Rls {
+    fn variant(&self) -> VariantCode {
+        VariantCode::Rls
+    }
+
+    fn estimate(&mut self, input: &EstimatorInput) -> RawEstimate {
+        if input.valid && input.slip.is_finite() && input.friction.is_finite() {
+            self.update(input.slip.clamp(0.0, 1.0), input.friction);
+            self.optimal_slip = self.peaks.peak(&self.theta);
+        }
+        RawEstimate { optimal_slip: self.optimal_slip, sigma: f64::NAN, valid: true }
+    }
+
+    fn reset(&mut self) {
+        *self = Self::new(self.config);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use slipstream_plant::Friction;
+    use slipstream_schemas::SurfaceCode;
+
+    fn scan(theta: &Vector5, points: usize) -> f64 {
+        (0..=points)
+            .map(|i| i as f64 / points as f64)
+            .max_by(|a, b| regressor(*a).dot(theta).total_cmp(&regressor(*b).dot(theta)))
+            .unwrap()
+    }
+
+    fn fit(friction: &Friction) -> Vector5 {
+        let mut rls = Rls::new(RlsConfig::default());
+        for k in 0..4000 {
+            let slip = (k % 400) as f64 / 400.0;
+            rls.update(slip, friction.mu(slip));
+        }
+        rls.theta
+    }
+
+    #[test]
+    fn refined_peak_matches_a_dense_scan() {
+        let mut thetas = vec![Vector5::from(RlsConfig::default().initial_parameters)];
+        for &surface in SurfaceCode::ALL {
+            if let Some(friction) = Friction::of_surface(surface) {
+                thetas.push(fit(&friction));
+            }
+        }
+        // Arbitrary curves, some with the peak at a bound or in a kink of the grid.
+        thetas.push(Vector5::new(0.0, 1.0, 0.0, 0.0, 0.0));
+        thetas.push(Vector5::new(0.3, -0.9, 0.2, -0.4, 0.1));
+        thetas.push(Vector5::new(1.0, -0.5, 0.5, -0.8, -0.7));
+        let finder = PeakFinder::new();
+        for theta in &thetas {
+            let fast = finder.peak(theta);
+            let dense = scan(theta, 200_000);
+            let value = |x: f64| regressor(x).dot(theta);
+            // Same peak as the authors' 5000-point scan, to the scan's own resolution…
+            assert!((fast - scan(theta, 5000)).abs() <= 2e-4, "θ = {theta:?}");
+            // …and never a lower curve value than a 200,000-point scan finds.
+            assert!((fast - dense).abs() <= 1e-5 || value(fast) >= value(dense), "θ = {theta:?}: {fast} vs {dense}");
+        }
+    }
+
+    #[test]
+    fn fit_over_the_whole_curve_peaks_near_the_true_optimum() {
+        for surface in [SurfaceCode::DryAsphalt, SurfaceCode::WetAsphalt, SurfaceCode::Snow] {
+            let friction = Friction::of_surface(surface).unwrap();
+            let peak = PeakFinder::new().peak(&fit(&friction));
+            // The five regressors approximate Burckhardt curves only roughly: on wet asphalt
+            // the fitted peak sits about 0.02 above the true one even on perfect data.
+            assert!((peak - friction.optimum().slip).abs() < 0.03, "{surface}: {peak}");
+        }
+    }
+
+    #[test]
+    fn non_finite_pairs_are_ignored() {
+        let mut rls = Rls::new(RlsConfig::default());
+        let before = rls.parameters();
+        let input = EstimatorInput { tick: 0, t_ns: 0, slip: f64::NAN, friction: 0.3, valid: true, true_optimal_slip: f64::NAN };
+        let out = rls.estimate(&input);
+        assert_eq!(rls.parameters(), before);
+        assert!(out.optimal_slip.is_finite());
+    }
+}
