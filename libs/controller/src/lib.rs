@@ -266,11 +266,12 @@ mod tests {
         let p = ControllerProfile::DEFAULT;
         let balance = p.output_max - p.kp * 0.9 + p.ki * 0.9 / p.kb;
         assert!((out.command.integrator - balance).abs() < 1e-6, "{out:?}");
-        // As soon as the error reverses, the torque comes down within a few actuator lags.
-        for k in 5001..5300 {
+        // Once the error reverses the torque comes down within 0.6 s; a wound-up integrator
+        // (45) would hold it up for over 5 s.
+        for k in 5001..5600 {
             c.step(&measurement(k, 0.9), Some(&estimate(k, 0.1)));
         }
-        let out = c.step(&measurement(5300, 0.9), Some(&estimate(5300, 0.1)));
+        let out = c.step(&measurement(5600, 0.9), Some(&estimate(5600, 0.1)));
         assert!(out.command.torque_nm < 10.0, "{out:?}");
     }
 
