@@ -14,18 +14,22 @@ pub struct InverseModelConfig {
     pub wheel_equation_weight: f64,
     /// Below this measured ground speed the slip is not defined well enough to use.
     pub min_speed_mps: f64,
+    /// Pass λ̂ through the differentiator's lag 1 / (τ s + 1)² too, so that each (λ̂, μ̂) pair
+    /// holds values of the same age. Without it, μ̂ trails λ̂ by about 2τ = 20 ms, and the pairs
+    /// of a fast slip transient describe a curve that is not there.
+    pub align_slip: bool,
 }
 
 impl Default for InverseModelConfig {
     fn default() -> Self {
-        Self { differentiator_tau_s: 0.01, wheel_equation_weight: 0.5, min_speed_mps: 1.0 }
+        Self { differentiator_tau_s: 0.01, wheel_equation_weight: 0.5, min_speed_mps: 1.0, align_slip: true }
     }
 }
 
 /// A reconstructed (slip, friction) pair.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SlipFriction {
-    /// λ̂ = 1 − r ω / v of the measurement.
+    /// λ̂ = 1 − r ω / v of the measurement (lagged like μ̂ when `align_slip` is set).
     pub slip: f64,
     /// μ̂ = F̂_x / F_z.
     pub friction: f64,
@@ -42,6 +46,7 @@ pub struct InverseModel {
     speed: BandLimitedDifferentiator,
     wheel_speed: BandLimitedDifferentiator,
     torque: BandLimitedDifferentiator,
+    slip: BandLimitedDifferentiator,
     last: SlipFriction,
 }
 
@@ -54,6 +59,7 @@ impl InverseModel {
             speed: filter(),
             wheel_speed: filter(),
             torque: filter(),
+            slip: filter(),
             last: SlipFriction { slip: 0.0, friction: 0.0, valid: false },
         }
     }
@@ -82,7 +88,9 @@ impl InverseModel {
         let force_wheel_n = (v.wheel_inertia_kgm2 * wheel.derivative + torque.value) / v.wheel_radius_m;
         let w = self.config.wheel_equation_weight;
         let friction = (w * force_wheel_n + (1.0 - w) * force_vehicle_n) / v.normal_force_n;
-        self.last = SlipFriction { slip: v.slip(m.speed_mps, m.wheel_speed_radps), friction, valid: true };
+        let raw_slip = v.slip(m.speed_mps, m.wheel_speed_radps);
+        let slip = if self.config.align_slip { self.slip.update(raw_slip).value } else { raw_slip };
+        self.last = SlipFriction { slip, friction, valid: true };
         self.last
     }
 
@@ -90,6 +98,7 @@ impl InverseModel {
         self.speed.reset();
         self.wheel_speed.reset();
         self.torque.reset();
+        self.slip.reset();
         self.last = SlipFriction { slip: 0.0, friction: 0.0, valid: false };
     }
 }

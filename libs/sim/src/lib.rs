@@ -1,1 +1,162 @@
+//! The in-process loop: one scenario, one estimator, one controller, stepped tick by tick in
+//! the order of SPEC §4 without any IPC. The multi-process stack must reproduce it bit for bit.
 
+use serde::Serialize;
+use slipstream_controller::{ControllerConfig, ControllerError, ControllerEvent, ControllerProfile, SlipController};
+use slipstream_estimator::{BuildError, EstimatorConfig};
+use slipstream_plant::{Plant, PlantError, PlantStatus};
+use slipstream_scenarios::Scenario;
+use slipstream_schemas::{Command, Estimate, LoopMode, Measurement, Truth};
+
+/// Everything one run needs.
+#[derive(Debug, Clone)]
+pub struct RunConfig {
+    pub scenario: Scenario,
+    pub estimator: EstimatorConfig,
+    pub controller_profile: ControllerProfile,
+    /// Loop mode; the scenario's when `None`.
+    pub loop_mode: Option<LoopMode>,
+    /// Sensor-noise seed; the scenario's when `None`.
+    pub seed: Option<u64>,
+}
+
+impl RunConfig {
+    /// The default configuration of a variant on a scenario.
+    pub fn new(scenario: Scenario, estimator: EstimatorConfig) -> Self {
+        Self { scenario, estimator, controller_profile: ControllerProfile::DEFAULT, loop_mode: None, seed: None }
+    }
+
+    pub fn loop_mode(&self) -> LoopMode {
+        self.loop_mode.unwrap_or(self.scenario.loop_mode)
+    }
+
+    pub fn seed(&self) -> u64 {
+        self.seed.unwrap_or(self.scenario.seed)
+    }
+
+    /// The controller configuration this run uses.
+    pub fn controller_config(&self) -> ControllerConfig {
+        let radius = self.scenario.vehicle.wheel_radius_m;
+        let mut config = match self.loop_mode() {
+            LoopMode::Closed => ControllerConfig::closed_loop(radius),
+            LoopMode::Open => ControllerConfig::open_loop(radius, self.scenario.open_loop_torque_nm()),
+        };
+        config.profile = self.controller_profile;
+        config
+    }
+}
+
+/// A run that could not start.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SimError {
+    #[error("plant: {0}")]
+    Plant(#[from] PlantError),
+    #[error("estimator: {0}")]
+    Estimator(#[from] BuildError),
+    #[error("controller: {0}")]
+    Controller(#[from] ControllerError),
+}
+
+/// The samples of one tick, in the order they were produced.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TickRecord {
+    pub measurement: Measurement,
+    pub truth: Truth,
+    pub estimate: Estimate,
+    pub command: Command,
+    /// Set when the controller entered or left its fallback this tick.
+    pub event: Option<ControllerEvent>,
+}
+
+/// What a run gives: the fields of `slipstream sim --json`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RunSummary {
+    pub scenario: String,
+    pub estimator: String,
+    #[serde(rename = "loop")]
+    pub loop_mode: String,
+    pub controller: String,
+    pub seed: u64,
+    /// Ticks executed (commands applied).
+    pub ticks: u64,
+    /// Whether the ground speed reached the stop speed (rather than the time limit).
+    pub stopped: bool,
+    /// Whether the wheel locked (slip ≥ 0.99) at any tick.
+    pub wheel_locked: bool,
+    pub stop_distance_m: f64,
+    pub stop_time_s: f64,
+    /// RMSE of the offered set point λ̂* against the true λ*, over every tick.
+    pub rmse: f64,
+    /// Ticks on which the controller used its fallback set point.
+    pub fallback_ticks: u64,
+}
+
+/// Accumulates a [`RunSummary`] from tick records: shared by the in-process loop and the stack.
+#[derive(Debug, Clone, Default)]
+pub struct SummaryBuilder {
+    ticks: u64,
+    squared_error: f64,
+    wheel_locked: bool,
+    fallback_ticks: u64,
+}
+
+impl SummaryBuilder {
+    pub fn add(&mut self, record: &TickRecord) {
+        let error = record.estimate.optimal_slip - record.truth.optimal_slip;
+        self.squared_error += error * error;
+        self.ticks += 1;
+        self.wheel_locked |= record.truth.wheel_locked != 0;
+        self.fallback_ticks += u64::from(record.command.fallback);
+    }
+
+    /// The summary, given the truth after the last tick.
+    pub fn finish(&self, config: &RunConfig, final_truth: &Truth, status: PlantStatus) -> RunSummary {
+        RunSummary {
+            scenario: config.scenario.name.clone(),
+            estimator: config.estimator.variant.name().to_owned(),
+            loop_mode: config.loop_mode().name().to_owned(),
+            controller: config.controller_profile.name.to_owned(),
+            seed: config.seed(),
+            ticks: self.ticks,
+            stopped: status == PlantStatus::Stopped,
+            wheel_locked: self.wheel_locked || final_truth.wheel_locked != 0,
+            stop_distance_m: final_truth.position_m,
+            stop_time_s: final_truth.t_ns as f64 * 1e-9,
+            rmse: if self.ticks == 0 { 0.0 } else { (self.squared_error / self.ticks as f64).sqrt() },
+            fallback_ticks: self.fallback_ticks,
+        }
+    }
+}
+
+/// Runs the scenario to its end and calls `observe` with every tick's samples.
+pub fn run_with(config: &RunConfig, mut observe: impl FnMut(&TickRecord)) -> Result<RunSummary, SimError> {
+    let mut plant = Plant::new(config.scenario.plant_config(config.seed()))?;
+    let mut estimator = config.estimator.build(config.scenario.vehicle)?;
+    let mut controller = SlipController::new(config.controller_config())?;
+    let mut summary = SummaryBuilder::default();
+    let status = loop {
+        let tick = plant.observe();
+        let estimate = estimator.step(&tick.measurement, tick.truth.optimal_slip);
+        let output = controller.step(&tick.measurement, Some(&estimate));
+        let record = TickRecord {
+            measurement: tick.measurement,
+            truth: tick.truth,
+            estimate,
+            command: output.command,
+            event: output.event,
+        };
+        summary.add(&record);
+        observe(&record);
+        let status = plant.advance(output.command.torque_nm);
+        if status != PlantStatus::Running {
+            break status;
+        }
+    };
+    let final_truth = plant.observe().truth;
+    Ok(summary.finish(config, &final_truth, status))
+}
+
+/// Runs the scenario to its end.
+pub fn run(config: &RunConfig) -> Result<RunSummary, SimError> {
+    run_with(config, |_| {})
+}

@@ -21,11 +21,21 @@ pub struct RlsConfig {
     pub initial_covariance: f64,
     /// Initial parameters θ0.
     pub initial_parameters: [f64; 5],
+    /// Bound on trace(P). In closed loop the slip sits at the set point, most directions of θ
+    /// get no excitation, and forgetting makes P grow by 1/0.999 per tick in them (e^20 over
+    /// a 20 s stop) until noise throws the fit about. Scaling P back to this trace keeps the
+    /// filter alert without that blow-up; `None` is plain RLS.
+    pub max_covariance_trace: Option<f64>,
 }
 
 impl Default for RlsConfig {
     fn default() -> Self {
-        Self { forgetting: 0.999, initial_covariance: 20.0, initial_parameters: [0.61, -0.225, 0.09, -0.595, -0.125] }
+        Self {
+            forgetting: 0.999,
+            initial_covariance: 20.0,
+            initial_parameters: [0.61, -0.225, 0.09, -0.595, -0.125],
+            max_covariance_trace: Some(100.0),
+        }
     }
 }
 
@@ -143,7 +153,14 @@ impl Rls {
         if theta.iter().all(|x| x.is_finite()) && covariance.iter().all(|x| x.is_finite()) {
             self.theta = theta;
             // Symmetrise to keep rounding from breaking P = Pᵀ over thousands of updates.
-            self.covariance = (covariance + covariance.transpose()) * 0.5;
+            let mut covariance = (covariance + covariance.transpose()) * 0.5;
+            if let Some(max) = self.config.max_covariance_trace {
+                let trace = covariance.trace();
+                if trace > max {
+                    covariance *= max / trace;
+                }
+            }
+            self.covariance = covariance;
         }
     }
 }
