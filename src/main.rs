@@ -6,12 +6,17 @@ use slipstream_controller::ControllerProfile;
 use slipstream_estimator::EstimatorConfig;
 use slipstream_schemas::{LoopMode, VariantCode};
 use slipstream_sim::{RunConfig, RunSummary};
+use std::io::Write;
 use std::process::ExitCode;
 
 mod trace;
 
 #[derive(Parser)]
-#[command(name = "slipstream", version, about = "Braking control with learned friction estimation")]
+#[command(
+    name = "slipstream",
+    version,
+    about = "Braking control with learned friction estimation"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -99,35 +104,72 @@ fn sim(args: SimArgs) -> Result<()> {
     }
     .with_context(|| format!("scenario `{}`", config.scenario.name))?;
     if args.json {
-        println!("{}", serde_json::to_string(&summary)?);
+        emit(&(serde_json::to_string(&summary)? + "\n"))
     } else {
-        print_summary(&config, &summary);
+        emit(&summary_text(&config, &summary))
     }
-    Ok(())
 }
 
-fn print_summary(config: &RunConfig, s: &RunSummary) {
+/// Writes to stdout; a reader that went away (`| head`) is not an error.
+fn emit(text: &str) -> Result<()> {
+    let mut out = std::io::stdout().lock();
+    match out.write_all(text.as_bytes()).and_then(|()| out.flush()) {
+        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => {
+            Err(e).context("cannot write to stdout")
+        }
+        _ => Ok(()),
+    }
+}
+
+fn summary_text(config: &RunConfig, s: &RunSummary) -> String {
     let scenario = &config.scenario;
-    println!("scenario     {} — {}", s.scenario, scenario.description);
-    println!("estimator    {} ({} loop, controller `{}`, seed {})", s.estimator, s.loop_mode, s.controller, s.seed);
     let outcome = if s.stopped {
         format!("slowed to {} m/s", scenario.stop_speed_mps)
     } else {
         format!("time limit of {} s reached", scenario.time_limit_s)
     };
-    println!("outcome      {outcome}{}", if s.wheel_locked { ", WHEEL LOCKED" } else { "" });
-    println!("distance     {:.1} m", s.stop_distance_m);
-    println!("time         {:.3} s ({} ticks)", s.stop_time_s, s.ticks);
-    println!("λ* RMSE      {:.4}", s.rmse);
+    let mut text = format!(
+        "scenario     {} — {}\n\
+         estimator    {} ({} loop, controller `{}`, seed {})\n\
+         outcome      {outcome}{}\n\
+         distance     {:.1} m\n\
+         time         {:.3} s ({} ticks)\n\
+         λ* RMSE      {:.4}\n",
+        s.scenario,
+        scenario.description,
+        s.estimator,
+        s.loop_mode,
+        s.controller,
+        s.seed,
+        if s.wheel_locked {
+            ", the wheel locked"
+        } else {
+            ""
+        },
+        s.stop_distance_m,
+        s.stop_time_s,
+        s.ticks,
+        s.rmse,
+    );
     if s.fallback_ticks > 0 {
-        println!("fallback     {} ticks on the conservative set point", s.fallback_ticks);
+        text += &format!(
+            "fallback     {} ticks on the conservative set point\n",
+            s.fallback_ticks
+        );
     }
+    text
 }
 
 fn scenarios() -> Result<()> {
-    println!("{:<6} {:<10} {:>6} {:>6}  description", "name", "vehicle", "v0", "stop");
+    let mut text = format!(
+        "{:<6} {:<10} {:>6} {:>6}  description\n",
+        "name", "vehicle", "v0", "stop"
+    );
     for s in slipstream_scenarios::suite()? {
-        println!("{:<6} {:<10} {:>6} {:>6}  {}", s.name, s.vehicle_profile, s.initial_speed_mps, s.stop_speed_mps, s.description);
+        text += &format!(
+            "{:<6} {:<10} {:>6} {:>6}  {}\n",
+            s.name, s.vehicle_profile, s.initial_speed_mps, s.stop_speed_mps, s.description
+        );
     }
-    Ok(())
+    emit(&text)
 }

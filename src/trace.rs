@@ -10,7 +10,8 @@ slip_hat,friction_hat,optimal_slip_hat,raw_optimal_slip_hat,sigma,torque_nm,set_
 
 /// Runs the scenario and writes the trace; I/O errors stop the run's output, not the run.
 pub fn run_traced(config: &RunConfig, path: &Path) -> Result<Result<RunSummary, SimError>> {
-    let file = std::fs::File::create(path).with_context(|| format!("cannot create trace file {}", path.display()))?;
+    let file = std::fs::File::create(path)
+        .with_context(|| format!("cannot create trace file {}", path.display()))?;
     let mut out = BufWriter::new(file);
     writeln!(out, "{HEADER}")?;
     let mut failure = None;
@@ -45,6 +46,7 @@ pub fn run_traced(config: &RunConfig, path: &Path) -> Result<Result<RunSummary, 
     if let Some(err) = failure {
         return Err(err).with_context(|| format!("cannot write trace file {}", path.display()));
     }
-    out.flush().with_context(|| format!("cannot write trace file {}", path.display()))?;
+    out.flush()
+        .with_context(|| format!("cannot write trace file {}", path.display()))?;
     Ok(summary)
 }

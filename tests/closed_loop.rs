@@ -8,7 +8,10 @@ use slipstream_schemas::{LoopMode, SurfaceCode, VariantCode};
 use slipstream_sim::{run, run_with, RunConfig, RunSummary, TickRecord};
 
 fn config(scenario: &str, variant: VariantCode) -> RunConfig {
-    RunConfig::new(builtin(scenario).unwrap(), EstimatorConfig::for_variant(variant))
+    RunConfig::new(
+        builtin(scenario).unwrap(),
+        EstimatorConfig::for_variant(variant),
+    )
 }
 
 fn trace(config: &RunConfig) -> (RunSummary, Vec<TickRecord>) {
@@ -25,8 +28,11 @@ fn ideal_distance_m(scenario: &Scenario, surface: SurfaceCode) -> f64 {
     (scenario.initial_speed_mps.powi(2) - scenario.stop_speed_mps.powi(2)) / (2.0 * decel)
 }
 
-const UNIFORM: [(&str, SurfaceCode); 3] =
-    [("d", SurfaceCode::DryAsphalt), ("w", SurfaceCode::WetAsphalt), ("s", SurfaceCode::Snow)];
+const UNIFORM: [(&str, SurfaceCode); 3] = [
+    ("d", SurfaceCode::DryAsphalt),
+    ("w", SurfaceCode::WetAsphalt),
+    ("s", SurfaceCode::Snow),
+];
 
 #[test]
 fn ideal_distances_are_the_reference_numbers() {
@@ -34,7 +40,10 @@ fn ideal_distances_are_the_reference_numbers() {
     for ((_, surface), expected) in UNIFORM.iter().zip([269.0, 393.0, 1658.0]) {
         let ideal = ideal_distance_m(&scenario, *surface);
         // The reference figures are rounded (from μ* to three digits).
-        assert!((ideal / expected - 1.0).abs() < 2e-3, "{surface}: {ideal} m");
+        assert!(
+            (ideal / expected - 1.0).abs() < 2e-3,
+            "{surface}: {ideal} m"
+        );
     }
     assert_eq!(GRAVITY_MPS2, 9.81);
 }
@@ -46,8 +55,15 @@ fn ground_truth_set_point_stops_within_5_percent_of_ideal() {
         let summary = run(&config).unwrap();
         let ideal = ideal_distance_m(&config.scenario, surface);
         let excess = summary.stop_distance_m / ideal - 1.0;
-        assert!(summary.stopped && !summary.wheel_locked, "{name}: {summary:?}");
-        assert!((0.0..0.05).contains(&excess), "{name}: {:.1} m against ideal {ideal:.1} m", summary.stop_distance_m);
+        assert!(
+            summary.stopped && !summary.wheel_locked,
+            "{name}: {summary:?}"
+        );
+        assert!(
+            (0.0..0.05).contains(&excess),
+            "{name}: {:.1} m against ideal {ideal:.1} m",
+            summary.stop_distance_m
+        );
     }
 }
 
@@ -60,8 +76,17 @@ fn default_gains_beat_the_authors_gains() {
         let ideal = ideal_distance_m(&authors.scenario, surface);
         let authors = run(&authors).unwrap().stop_distance_m / ideal - 1.0;
         let default = run(&config(name, VariantCode::Gt)).unwrap().stop_distance_m / ideal - 1.0;
-        assert!(default < 0.02, "{name}: default gains {:.1} % long", default * 100.0);
-        assert!(authors > default, "{name}: authors {:.1} %, default {:.1} %", authors * 100.0, default * 100.0);
+        assert!(
+            default < 0.02,
+            "{name}: default gains {:.1} % long",
+            default * 100.0
+        );
+        assert!(
+            authors > default,
+            "{name}: authors {:.1} %, default {:.1} %",
+            authors * 100.0,
+            default * 100.0
+        );
     }
 }
 
@@ -72,7 +97,9 @@ fn inverse_model_recovers_friction_on_a_noiseless_run() {
         config.scenario.noise = SensorNoise::NONE;
         let (_, records) = trace(&config);
         let settled = records.iter().filter(|r| r.truth.t_ns >= 500_000_000);
-        let worst = settled.map(|r| (r.estimate.friction - r.truth.friction).abs()).fold(0.0, f64::max);
+        let worst = settled
+            .map(|r| (r.estimate.friction - r.truth.friction).abs())
+            .fold(0.0, f64::max);
         assert!(worst <= 0.01, "{name}: μ̂ off by {worst}");
     }
 }
@@ -83,7 +110,9 @@ fn rls_settles_near_the_optimum_on_dry_and_wet() {
         let (summary, records) = trace(&config(name, VariantCode::Rls));
         assert!(summary.stopped, "{name}: {summary:?}");
         let after_2s = records.iter().filter(|r| r.truth.t_ns >= 2_000_000_000);
-        let worst = after_2s.map(|r| (r.estimate.optimal_slip - r.truth.optimal_slip).abs()).fold(0.0, f64::max);
+        let worst = after_2s
+            .map(|r| (r.estimate.optimal_slip - r.truth.optimal_slip).abs())
+            .fold(0.0, f64::max);
         assert!(worst <= 0.03, "{name}: λ̂* off by up to {worst} after 2 s");
     }
 }
@@ -94,7 +123,10 @@ fn open_loop_torque_holds_on_the_initial_surface_and_locks_after_a_drop() {
         let mut config = config(name, VariantCode::Rls);
         config.loop_mode = Some(LoopMode::Open);
         let (summary, records) = trace(&config);
-        assert!(summary.stopped && !summary.wheel_locked, "{name}: {summary:?}");
+        assert!(
+            summary.stopped && !summary.wheel_locked,
+            "{name}: {summary:?}"
+        );
         // The torque is the constant one, reached through the actuator lag.
         let torque = config.scenario.open_loop_torque_nm();
         assert!((records.last().unwrap().command.torque_nm - torque).abs() < 1e-6);
@@ -113,7 +145,13 @@ fn same_seed_same_run_bit_for_bit() {
         records
             .iter()
             .flat_map(|r| {
-                [r.truth.position_m, r.truth.slip, r.measurement.speed_mps, r.estimate.optimal_slip, r.command.torque_nm]
+                [
+                    r.truth.position_m,
+                    r.truth.slip,
+                    r.measurement.speed_mps,
+                    r.estimate.optimal_slip,
+                    r.command.torque_nm,
+                ]
             })
             .map(f64::to_bits)
             .collect()
@@ -133,11 +171,16 @@ fn same_seed_same_run_bit_for_bit() {
 #[test]
 fn rmse_is_that_of_the_offered_set_point() {
     let (summary, records) = trace(&config("dsd", VariantCode::Fixed));
-    let mean_square = records.iter().map(|r| (r.estimate.optimal_slip - r.truth.optimal_slip).powi(2)).sum::<f64>()
+    let mean_square = records
+        .iter()
+        .map(|r| (r.estimate.optimal_slip - r.truth.optimal_slip).powi(2))
+        .sum::<f64>()
         / records.len() as f64;
     assert_eq!(summary.ticks as usize, records.len());
     assert!((summary.rmse - mean_square.sqrt()).abs() < 1e-12);
     // fixed offers 0.1 throughout; dry's λ* is 0.17 and snow's 0.06, so the error is large.
-    assert!(records.iter().all(|r| r.estimate.optimal_slip == EstimatorConfig::DEFAULT_FIXED_SLIP));
+    assert!(records
+        .iter()
+        .all(|r| r.estimate.optimal_slip == EstimatorConfig::DEFAULT_FIXED_SLIP));
     assert!(summary.rmse > 0.04);
 }

@@ -88,7 +88,13 @@ pub enum ScenarioError {
     #[error("unknown scenario `{name}`: no such file, and the suite has {valid}")]
     Unknown { name: String, valid: String },
     #[error("{file}:{line}:{column}: field `{field}`: {message}")]
-    Invalid { file: String, line: usize, column: usize, field: String, message: String },
+    Invalid {
+        file: String,
+        line: usize,
+        column: usize,
+        field: String,
+        message: String,
+    },
 }
 
 macro_rules! suite {
@@ -105,7 +111,10 @@ macro_rules! suite {
     };
 }
 
-suite!("d", "w", "s", "dsd", "sds", "wdw", "dwd", "wsw", "sws", "swd", "wds", "dsw", "sdw", "wsd", "dws", "ds", "dw");
+suite!(
+    "d", "w", "s", "dsd", "sds", "wdw", "dwd", "wsw", "sws", "swd", "wds", "dsw", "sdw", "wsd",
+    "dws", "ds", "dw"
+);
 
 /// The vehicle profiles file (SPEC §5).
 pub const VEHICLES_TOML: &str = include_str!("../vehicles.toml");
@@ -114,7 +123,10 @@ pub const VEHICLES_TOML: &str = include_str!("../vehicles.toml");
 pub fn builtin(name: &str) -> Result<Scenario, ScenarioError> {
     match suite_text(name) {
         Some(text) => parse(&format!("scenarios/{name}.toml"), text),
-        None => Err(ScenarioError::Unknown { name: name.to_owned(), valid: SUITE.join(", ") }),
+        None => Err(ScenarioError::Unknown {
+            name: name.to_owned(),
+            valid: SUITE.join(", "),
+        }),
     }
 }
 
@@ -132,8 +144,14 @@ pub fn load(name_or_path: &str) -> Result<Scenario, ScenarioError> {
     match std::fs::read_to_string(path) {
         Ok(text) => parse(name_or_path, &text),
         Err(e) if e.kind() == std::io::ErrorKind::NotFound && !name_or_path.ends_with(".toml") => {
-            Err(ScenarioError::Unknown { name: name_or_path.to_owned(), valid: SUITE.join(", ") })
+            Err(ScenarioError::Unknown {
+                name: name_or_path.to_owned(),
+                valid: SUITE.join(", "),
+            })
         }
-        Err(e) => Err(ScenarioError::Read { path: name_or_path.to_owned(), reason: e.to_string() }),
+        Err(e) => Err(ScenarioError::Read {
+            path: name_or_path.to_owned(),
+            reason: e.to_string(),
+        }),
     }
 }

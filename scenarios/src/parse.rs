@@ -69,6 +69,7 @@ struct RawVehicle {
     wheel_inertia_kgm2: f64,
     wheel_radius_m: f64,
     normal_force_n: Option<f64>,
+    max_brake_torque_nm: f64,
 }
 
 /// Builds located errors for one file.
@@ -80,7 +81,12 @@ struct Source<'a> {
 impl Source<'_> {
     /// An error at byte `span`; the field is `key` or, failing that, the key written on that line,
     /// qualified by the table it sits in (`noise.speed_sigma_mps`, `segments[1].surface`).
-    fn error(&self, span: Range<usize>, key: Option<&str>, message: impl Into<String>) -> ScenarioError {
+    fn error(
+        &self,
+        span: Range<usize>,
+        key: Option<&str>,
+        message: impl Into<String>,
+    ) -> ScenarioError {
         let offset = span.start.min(self.text.len());
         let before = &self.text[..offset];
         let line = before.matches('\n').count() + 1;
@@ -93,14 +99,23 @@ impl Source<'_> {
         } else {
             table_path(&self.text[..line_start])
         };
-        let own_key = line_text.split_once('=').map(|(k, _)| k.trim()).filter(|k| !k.starts_with('['));
+        let own_key = line_text
+            .split_once('=')
+            .map(|(k, _)| k.trim())
+            .filter(|k| !k.starts_with('['));
         let field = match (key.or(own_key), table.is_empty()) {
             (Some(key), true) => key.to_owned(),
             (Some(key), false) => format!("{table}.{key}"),
             (None, false) => table,
             (None, true) => "(file)".to_owned(),
         };
-        ScenarioError::Invalid { file: self.file.to_owned(), line, column, field, message: message.into() }
+        ScenarioError::Invalid {
+            file: self.file.to_owned(),
+            line,
+            column,
+            field,
+            message: message.into(),
+        }
     }
 
     fn at<T>(&self, value: &Spanned<T>, message: impl Into<String>) -> ScenarioError {
@@ -134,13 +149,16 @@ fn quoted(message: &str) -> Option<&str> {
 }
 
 fn vehicle_profile(name: &str) -> Result<Option<Vehicle>, String> {
-    let profiles: BTreeMap<String, RawVehicle> =
-        toml::from_str(VEHICLES_TOML).map_err(|e| format!("built-in vehicles.toml is broken: {e}"))?;
+    let profiles: BTreeMap<String, RawVehicle> = toml::from_str(VEHICLES_TOML)
+        .map_err(|e| format!("built-in vehicles.toml is broken: {e}"))?;
     Ok(profiles.get(name).map(|v| Vehicle {
         mass_kg: v.mass_kg,
         wheel_inertia_kgm2: v.wheel_inertia_kgm2,
         wheel_radius_m: v.wheel_radius_m,
-        normal_force_n: v.normal_force_n.unwrap_or(v.mass_kg * slipstream_plant::GRAVITY_MPS2),
+        normal_force_n: v
+            .normal_force_n
+            .unwrap_or(v.mass_kg * slipstream_plant::GRAVITY_MPS2),
+        max_brake_torque_nm: v.max_brake_torque_nm,
     }))
 }
 
@@ -164,7 +182,11 @@ pub fn parse(file: &str, text: &str) -> Result<Scenario, ScenarioError> {
 
     let positive = |value: &Spanned<f64>, what: &str| -> Result<f64, ScenarioError> {
         let v = *value.get_ref();
-        if v.is_finite() && v > 0.0 { Ok(v) } else { Err(src.at(value, format!("{what} must be a positive number, got {v}"))) }
+        if v.is_finite() && v > 0.0 {
+            Ok(v)
+        } else {
+            Err(src.at(value, format!("{what} must be a positive number, got {v}")))
+        }
     };
     let initial_speed_mps = positive(&raw.initial_speed_mps, "speed")?;
     let stop_speed_mps = positive(&raw.stop_speed_mps, "speed")?;
@@ -179,7 +201,11 @@ pub fn parse(file: &str, text: &str) -> Result<Scenario, ScenarioError> {
     let vehicle = match vehicle_profile(raw.vehicle.get_ref()) {
         Ok(Some(v)) => v,
         Ok(None) => {
-            let msg = format!("unknown vehicle profile `{}`; valid: {}", raw.vehicle.get_ref(), vehicle_names());
+            let msg = format!(
+                "unknown vehicle profile `{}`; valid: {}",
+                raw.vehicle.get_ref(),
+                vehicle_names()
+            );
             return Err(src.at(&raw.vehicle, msg));
         }
         Err(msg) => return Err(src.at(&raw.vehicle, msg)),
@@ -187,7 +213,9 @@ pub fn parse(file: &str, text: &str) -> Result<Scenario, ScenarioError> {
 
     let loop_mode = match &raw.loop_mode {
         None => LoopMode::Closed,
-        Some(mode) => LoopMode::from_name(mode.get_ref()).map_err(|e| src.at(mode, e.to_string()))?,
+        Some(mode) => {
+            LoopMode::from_name(mode.get_ref()).map_err(|e| src.at(mode, e.to_string()))?
+        }
     };
 
     let noise = match &raw.noise {
@@ -195,9 +223,16 @@ pub fn parse(file: &str, text: &str) -> Result<Scenario, ScenarioError> {
         Some(n) => {
             let sigma = |value: &Spanned<f64>| {
                 let v = *value.get_ref();
-                if v.is_finite() && v >= 0.0 { Ok(v) } else { Err(src.at(value, format!("noise must be ≥ 0, got {v}"))) }
+                if v.is_finite() && v >= 0.0 {
+                    Ok(v)
+                } else {
+                    Err(src.at(value, format!("noise must be ≥ 0, got {v}")))
+                }
             };
-            SensorNoise { speed_sigma_mps: sigma(&n.speed_sigma_mps)?, wheel_speed_sigma_radps: sigma(&n.wheel_speed_sigma_radps)? }
+            SensorNoise {
+                speed_sigma_mps: sigma(&n.speed_sigma_mps)?,
+                wheel_speed_sigma_radps: sigma(&n.wheel_speed_sigma_radps)?,
+            }
         }
     };
 
@@ -232,16 +267,29 @@ pub fn parse(file: &str, text: &str) -> Result<Scenario, ScenarioError> {
     })
 }
 
-fn parse_runway(src: &Source<'_>, segments: &Spanned<Vec<Spanned<RawSegment>>>) -> Result<Runway, ScenarioError> {
+fn parse_runway(
+    src: &Source<'_>,
+    segments: &Spanned<Vec<Spanned<RawSegment>>>,
+) -> Result<Runway, ScenarioError> {
     if segments.get_ref().is_empty() {
         return Err(src.at(segments, "a scenario needs at least one segment"));
     }
-    let by_time = segments.get_ref().iter().any(|s| s.get_ref().start_s.is_some() || s.get_ref().end_s.is_some());
-    let by_position = segments.get_ref().iter().any(|s| s.get_ref().start_m.is_some() || s.get_ref().end_m.is_some());
+    let by_time = segments
+        .get_ref()
+        .iter()
+        .any(|s| s.get_ref().start_s.is_some() || s.get_ref().end_s.is_some());
+    let by_position = segments
+        .get_ref()
+        .iter()
+        .any(|s| s.get_ref().start_m.is_some() || s.get_ref().end_m.is_some());
     if by_time && by_position {
         return Err(src.at(segments, "segments are bounded either by time (start_s/end_s) or by position (start_m/end_m), not both"));
     }
-    let basis = if by_position { Basis::Position } else { Basis::Time };
+    let basis = if by_position {
+        Basis::Position
+    } else {
+        Basis::Time
+    };
 
     let mut parsed = Vec::with_capacity(segments.get_ref().len());
     let mut previous_end = 0.0;
@@ -257,19 +305,46 @@ fn parse_runway(src: &Source<'_>, segments: &Spanned<Vec<Spanned<RawSegment>>>) 
                     .ok()
                     .filter(|c| *c != SurfaceCode::Custom)
                     .ok_or_else(|| {
-                        let valid: Vec<_> = SurfaceCode::ALL.iter().filter(|c| **c != SurfaceCode::Custom).map(|c| c.name()).collect();
-                        src.at(name, format!("unknown surface `{}`; valid: {}", name.get_ref(), valid.join(", ")))
+                        let valid: Vec<_> = SurfaceCode::ALL
+                            .iter()
+                            .filter(|c| **c != SurfaceCode::Custom)
+                            .map(|c| c.name())
+                            .collect();
+                        src.at(
+                            name,
+                            format!(
+                                "unknown surface `{}`; valid: {}",
+                                name.get_ref(),
+                                valid.join(", ")
+                            ),
+                        )
                     })?;
-                (code, Friction::of_surface(code).expect("named surfaces have parameters"))
+                (
+                    code,
+                    Friction::of_surface(code).expect("named surfaces have parameters"),
+                )
             }
             (None, Some(b), None) => {
                 let r = b.get_ref();
-                let f = Friction::Burckhardt { c1: r.c1, c2: r.c2, c3: r.c3 }.validated().map_err(|e| src.at(b, e.to_string()))?;
+                let f = Friction::Burckhardt {
+                    c1: r.c1,
+                    c2: r.c2,
+                    c3: r.c3,
+                }
+                .validated()
+                .map_err(|e| src.at(b, e.to_string()))?;
                 (SurfaceCode::Custom, f)
             }
             (None, None, Some(p)) => {
                 let r = p.get_ref();
-                let f = Friction::Pacejka { b: r.b, c: r.c, d: r.d, e: r.e }.validated().map_err(|e| src.at(p, e.to_string()))?;
+                let f = Friction::Pacejka {
+                    b: r.b,
+                    c: r.c,
+                    d: r.d,
+                    e: r.e,
+                }
+                .validated()
+                .map_err(|e| src.at(p, e.to_string()))?;
                 (SurfaceCode::Custom, f)
             }
             _ => {
@@ -303,12 +378,18 @@ fn parse_runway(src: &Source<'_>, segments: &Spanned<Vec<Spanned<RawSegment>>>) 
         };
         let unit = basis.unit();
         let spot = match &e {
-            RunwayError::EndBeforeStart { .. } | RunwayError::Unbounded { .. } => end.as_ref().or(start.as_ref()),
+            RunwayError::EndBeforeStart { .. } | RunwayError::Unbounded { .. } => {
+                end.as_ref().or(start.as_ref())
+            }
             _ => start.as_ref().or(end.as_ref()),
         };
         match spot {
             Some(value) => src.at(value, e.to_string()),
-            None => src.error(segments.get_ref()[index].span(), Some(&format!("end_{unit}")), e.to_string()),
+            None => src.error(
+                segments.get_ref()[index].span(),
+                Some(&format!("end_{unit}")),
+                e.to_string(),
+            ),
         }
     })
 }

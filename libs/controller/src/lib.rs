@@ -20,10 +20,8 @@ pub struct ControllerProfile {
     /// Saturation of the normalised output.
     pub output_min: f64,
     pub output_max: f64,
-    /// Added to the saturated output before scaling.
+    /// Added to the saturated output before it is scaled by the brake's torque.
     pub output_offset: f64,
-    /// Torque of a normalised output of 1 [N·m].
-    pub torque_scale_nm: f64,
     /// Time constant of the actuator lag 1 / (τ s + 1) [s].
     pub actuator_tau_s: f64,
 }
@@ -38,12 +36,16 @@ impl ControllerProfile {
         output_min: -0.5,
         output_max: 0.5,
         output_offset: 0.5,
-        torque_scale_nm: 3764.0,
         actuator_tau_s: 0.04,
     };
     /// Same structure, gains chosen by measurement: the stops with the true λ* as set point come
     /// closest to the ideal (see `tests/closed_loop.rs`).
-    pub const TUNED: Self = Self { name: "tuned", kp: 1.0, ki: 10.0, ..Self::AUTHORS };
+    pub const TUNED: Self = Self {
+        name: "tuned",
+        kp: 1.0,
+        ki: 10.0,
+        ..Self::AUTHORS
+    };
     /// The profile used unless another is asked for.
     pub const DEFAULT: Self = Self::TUNED;
     /// Every named profile.
@@ -51,10 +53,18 @@ impl ControllerProfile {
 
     /// The profile of a name; the error lists the names.
     pub fn from_name(name: &str) -> Result<Self, ControllerError> {
-        Self::ALL.iter().find(|p| p.name == name).copied().ok_or_else(|| ControllerError::UnknownProfile {
-            name: name.to_owned(),
-            valid: Self::ALL.iter().map(|p| p.name).collect::<Vec<_>>().join(", "),
-        })
+        Self::ALL
+            .iter()
+            .find(|p| p.name == name)
+            .copied()
+            .ok_or_else(|| ControllerError::UnknownProfile {
+                name: name.to_owned(),
+                valid: Self::ALL
+                    .iter()
+                    .map(|p| p.name)
+                    .collect::<Vec<_>>()
+                    .join(", "),
+            })
     }
 }
 
@@ -71,6 +81,8 @@ pub struct ControllerConfig {
     pub max_estimate_age_ticks: u64,
     /// Wheel radius, to compute the measured slip [m].
     pub wheel_radius_m: f64,
+    /// Torque of a normalised output of 1: the brake's capacity [N·m].
+    pub max_torque_nm: f64,
 }
 
 impl ControllerConfig {
@@ -78,7 +90,7 @@ impl ControllerConfig {
     pub const DEFAULT_MAX_ESTIMATE_AGE_TICKS: u64 = 5;
 
     /// Closed loop with the default profile.
-    pub fn closed_loop(wheel_radius_m: f64) -> Self {
+    pub fn closed_loop(wheel_radius_m: f64, max_torque_nm: f64) -> Self {
         Self {
             profile: ControllerProfile::DEFAULT,
             mode: LoopMode::Closed,
@@ -86,12 +98,17 @@ impl ControllerConfig {
             fallback_slip: Self::DEFAULT_FALLBACK_SLIP,
             max_estimate_age_ticks: Self::DEFAULT_MAX_ESTIMATE_AGE_TICKS,
             wheel_radius_m,
+            max_torque_nm,
         }
     }
 
     /// Open loop with a constant torque.
-    pub fn open_loop(wheel_radius_m: f64, torque_nm: f64) -> Self {
-        Self { mode: LoopMode::Open, open_loop_torque_nm: torque_nm, ..Self::closed_loop(wheel_radius_m) }
+    pub fn open_loop(wheel_radius_m: f64, max_torque_nm: f64, torque_nm: f64) -> Self {
+        Self {
+            mode: LoopMode::Open,
+            open_loop_torque_nm: torque_nm,
+            ..Self::closed_loop(wheel_radius_m, max_torque_nm)
+        }
     }
 }
 
@@ -101,7 +118,11 @@ pub enum ControllerError {
     #[error("unknown controller profile `{name}`; valid: {valid}")]
     UnknownProfile { name: String, valid: String },
     #[error("controller setting `{field}` = {value} is out of range: {expected}")]
-    OutOfRange { field: &'static str, value: f64, expected: &'static str },
+    OutOfRange {
+        field: &'static str,
+        value: f64,
+        expected: &'static str,
+    },
 }
 
 /// Why the controller is not tracking the estimate.
@@ -145,17 +166,56 @@ pub struct SlipController {
 impl SlipController {
     pub fn new(config: ControllerConfig) -> Result<Self, ControllerError> {
         let check = |field, value: f64, ok: bool, expected| {
-            if ok && value.is_finite() { Ok(()) } else { Err(ControllerError::OutOfRange { field, value, expected }) }
+            if ok && value.is_finite() {
+                Ok(())
+            } else {
+                Err(ControllerError::OutOfRange {
+                    field,
+                    value,
+                    expected,
+                })
+            }
         };
         let p = &config.profile;
         check("kp", p.kp, p.kp >= 0.0, "≥ 0")?;
         check("ki", p.ki, p.ki >= 0.0, "≥ 0")?;
         check("kb", p.kb, p.kb >= 0.0, "≥ 0")?;
-        check("actuator_tau_s", p.actuator_tau_s, p.actuator_tau_s > 0.0, "> 0")?;
-        check("output_max", p.output_max, p.output_max > p.output_min, "above output_min")?;
-        check("fallback_slip", config.fallback_slip, config.fallback_slip > 0.0 && config.fallback_slip < 1.0, "in (0, 1)")?;
-        check("open_loop_torque_nm", config.open_loop_torque_nm, config.open_loop_torque_nm >= 0.0, "≥ 0")?;
-        check("wheel_radius_m", config.wheel_radius_m, config.wheel_radius_m > 0.0, "> 0")?;
+        check(
+            "actuator_tau_s",
+            p.actuator_tau_s,
+            p.actuator_tau_s > 0.0,
+            "> 0",
+        )?;
+        check(
+            "output_max",
+            p.output_max,
+            p.output_max > p.output_min,
+            "above output_min",
+        )?;
+        check(
+            "fallback_slip",
+            config.fallback_slip,
+            config.fallback_slip > 0.0 && config.fallback_slip < 1.0,
+            "in (0, 1)",
+        )?;
+        check(
+            "open_loop_torque_nm",
+            config.open_loop_torque_nm,
+            config.open_loop_torque_nm >= 0.0,
+            "≥ 0",
+        )?;
+        check(
+            "wheel_radius_m",
+            config.wheel_radius_m,
+            config.wheel_radius_m > 0.0,
+            "> 0",
+        )?;
+        check(
+            "max_torque_nm",
+            config.max_torque_nm,
+            config.max_torque_nm > 0.0,
+            "> 0",
+        )?;
         Ok(Self {
             actuator_alpha: 1.0 - (-TICK_S / p.actuator_tau_s).exp(),
             config,
@@ -171,9 +231,14 @@ impl SlipController {
 
     /// Tick k: measurement k and the newest estimate in, command k out.
     #[inline]
-    pub fn step(&mut self, measurement: &Measurement, estimate: Option<&Estimate>) -> ControllerOutput {
+    pub fn step(
+        &mut self,
+        measurement: &Measurement,
+        estimate: Option<&Estimate>,
+    ) -> ControllerOutput {
         let p = self.config.profile;
-        let slip = 1.0 - self.config.wheel_radius_m * measurement.wheel_speed_radps / measurement.speed_mps;
+        let slip = 1.0
+            - self.config.wheel_radius_m * measurement.wheel_speed_radps / measurement.speed_mps;
         let slip_ok = slip.is_finite() && measurement.speed_mps > 0.0;
 
         let mut set_point = self.config.fallback_slip;
@@ -198,11 +263,14 @@ impl SlipController {
         }
 
         let (slip_error, demand_nm) = match self.config.mode {
-            LoopMode::Open => (if slip_ok { set_point - slip } else { 0.0 }, self.config.open_loop_torque_nm),
+            LoopMode::Open => (
+                if slip_ok { set_point - slip } else { 0.0 },
+                self.config.open_loop_torque_nm,
+            ),
             LoopMode::Closed if !slip_ok => {
                 // Without a slip there is nothing to regulate: hold the integrator.
                 let output = self.integrator.clamp(p.output_min, p.output_max);
-                (0.0, (output + p.output_offset) * p.torque_scale_nm)
+                (0.0, (output + p.output_offset) * self.config.max_torque_nm)
             }
             LoopMode::Closed => {
                 let error = set_point - slip;
@@ -210,7 +278,10 @@ impl SlipController {
                 let saturated = output.clamp(p.output_min, p.output_max);
                 // Back-calculation: the integrator unwinds by how far the output is saturated.
                 self.integrator += TICK_S * (p.ki * error + p.kb * (saturated - output));
-                (error, (saturated + p.output_offset) * p.torque_scale_nm)
+                (
+                    error,
+                    (saturated + p.output_offset) * self.config.max_torque_nm,
+                )
             }
         };
         self.torque_nm += self.actuator_alpha * (demand_nm - self.torque_nm);
@@ -235,7 +306,11 @@ impl SlipController {
                 fallback: u32::from(fallback_active),
                 open_loop: u32::from(self.config.mode == LoopMode::Open),
             },
-            event: if self.config.mode == LoopMode::Closed { event } else { None },
+            event: if self.config.mode == LoopMode::Closed {
+                event
+            } else {
+                None
+            },
         }
     }
 }
@@ -245,16 +320,27 @@ mod tests {
     use super::*;
 
     fn measurement(tick: u64, slip: f64) -> Measurement {
-        Measurement { tick, t_ns: tick * 1_000_000, speed_mps: 50.0, wheel_speed_radps: 50.0 * (1.0 - slip) / 0.3, torque_nm: 0.0 }
+        Measurement {
+            tick,
+            t_ns: tick * 1_000_000,
+            speed_mps: 50.0,
+            wheel_speed_radps: 50.0 * (1.0 - slip) / 0.3,
+            torque_nm: 0.0,
+        }
     }
 
     fn estimate(tick: u64, optimal_slip: f64) -> Estimate {
-        Estimate { tick, optimal_slip, valid: 1, ..Estimate::default() }
+        Estimate {
+            tick,
+            optimal_slip,
+            valid: 1,
+            ..Estimate::default()
+        }
     }
 
     #[test]
     fn saturates_and_does_not_wind_up() {
-        let mut c = SlipController::new(ControllerConfig::closed_loop(0.3)).unwrap();
+        let mut c = SlipController::new(ControllerConfig::closed_loop(0.3, 3764.0)).unwrap();
         // Slip far below the set point for a long time: output saturates at the top.
         for k in 0..5000 {
             c.step(&measurement(k, 0.0), Some(&estimate(k, 0.9)));
@@ -277,30 +363,47 @@ mod tests {
 
     #[test]
     fn stale_or_invalid_estimates_fall_back_and_say_so() {
-        let mut c = SlipController::new(ControllerConfig::closed_loop(0.3)).unwrap();
+        let mut c = SlipController::new(ControllerConfig::closed_loop(0.3, 3764.0)).unwrap();
         let out = c.step(&measurement(0, 0.0), None);
-        assert_eq!(out.event, Some(ControllerEvent::FallbackEntered(FallbackReason::NoEstimate)));
+        assert_eq!(
+            out.event,
+            Some(ControllerEvent::FallbackEntered(FallbackReason::NoEstimate))
+        );
         assert_eq!(out.command.fallback, 1);
-        assert_eq!(out.command.set_point, ControllerConfig::DEFAULT_FALLBACK_SLIP);
+        assert_eq!(
+            out.command.set_point,
+            ControllerConfig::DEFAULT_FALLBACK_SLIP
+        );
         let out = c.step(&measurement(1, 0.0), Some(&estimate(1, 0.17)));
         assert_eq!(out.event, Some(ControllerEvent::FallbackLeft));
         assert_eq!((out.command.fallback, out.command.set_point), (0, 0.17));
         let out = c.step(&measurement(7, 0.0), Some(&estimate(1, 0.17)));
-        assert_eq!(out.event, Some(ControllerEvent::FallbackEntered(FallbackReason::Stale { age_ticks: 6 })));
+        assert_eq!(
+            out.event,
+            Some(ControllerEvent::FallbackEntered(FallbackReason::Stale {
+                age_ticks: 6
+            }))
+        );
         let mut bad = estimate(8, 0.17);
         bad.valid = 0;
         let out = c.step(&measurement(8, 0.0), Some(&bad));
         assert_eq!((out.command.fallback, out.event), (1, None));
         let nan = estimate(9, f64::NAN);
         let out = c.step(&measurement(9, 0.0), Some(&nan));
-        assert!(out.command.torque_nm.is_finite() && out.command.set_point == ControllerConfig::DEFAULT_FALLBACK_SLIP);
+        assert!(
+            out.command.torque_nm.is_finite()
+                && out.command.set_point == ControllerConfig::DEFAULT_FALLBACK_SLIP
+        );
     }
 
     #[test]
     fn open_loop_applies_the_constant_torque_through_the_actuator() {
-        let mut c = SlipController::new(ControllerConfig::open_loop(0.3, 2000.0)).unwrap();
+        let mut c = SlipController::new(ControllerConfig::open_loop(0.3, 3764.0, 2000.0)).unwrap();
         let first = c.step(&measurement(0, 0.0), None).command;
-        assert!(first.torque_nm > 0.0 && first.torque_nm < 100.0, "{first:?}");
+        assert!(
+            first.torque_nm > 0.0 && first.torque_nm < 100.0,
+            "{first:?}"
+        );
         let mut last = first;
         for k in 1..400 {
             last = c.step(&measurement(k, 0.0), None).command;
@@ -311,9 +414,18 @@ mod tests {
 
     #[test]
     fn bad_settings_are_refused() {
-        let mut cfg = ControllerConfig::closed_loop(0.3);
+        let mut cfg = ControllerConfig::closed_loop(0.3, 3764.0);
         cfg.fallback_slip = 1.5;
-        assert!(matches!(SlipController::new(cfg), Err(ControllerError::OutOfRange { field: "fallback_slip", .. })));
-        assert!(ControllerProfile::from_name("aggressive").unwrap_err().to_string().contains("tuned, authors"));
+        assert!(matches!(
+            SlipController::new(cfg),
+            Err(ControllerError::OutOfRange {
+                field: "fallback_slip",
+                ..
+            })
+        ));
+        assert!(ControllerProfile::from_name("aggressive")
+            .unwrap_err()
+            .to_string()
+            .contains("tuned, authors"));
     }
 }

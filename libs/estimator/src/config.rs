@@ -36,7 +36,10 @@ impl EstimatorConfig {
 
     /// The default configuration of a variant.
     pub fn for_variant(variant: VariantCode) -> Self {
-        let filtered = matches!(variant, VariantCode::Rls | VariantCode::MlpS | VariantCode::MlpD);
+        let filtered = matches!(
+            variant,
+            VariantCode::Rls | VariantCode::MlpS | VariantCode::MlpD
+        );
         Self {
             variant,
             inverse_model: InverseModelConfig::default(),
@@ -69,11 +72,18 @@ impl EstimatorConfig {
                 if !(self.fixed_slip > 0.0 && self.fixed_slip < 1.0) {
                     return Err(BuildError::FixedSlip(self.fixed_slip));
                 }
-                Box::new(FixedSetPoint { slip: self.fixed_slip })
+                Box::new(FixedSetPoint {
+                    slip: self.fixed_slip,
+                })
             }
             VariantCode::Rls => Box::new(Rls::new(self.rls)),
             other => return Err(BuildError::Unavailable(other)),
         };
-        Ok(Estimator::new(vehicle, self.inverse_model, core, self.output_filter_tau_s))
+        Ok(Estimator::new(
+            vehicle,
+            self.inverse_model,
+            core,
+            self.output_filter_tau_s,
+        ))
     }
 }

@@ -10,7 +10,10 @@ pub struct LowPass {
 impl LowPass {
     /// A filter with time constant `tau_s` sampled every `dt_s`.
     pub fn new(tau_s: f64, dt_s: f64) -> Self {
-        Self { alpha: 1.0 - (-dt_s / tau_s).exp(), state: None }
+        Self {
+            alpha: 1.0 - (-dt_s / tau_s).exp(),
+            state: None,
+        }
     }
 
     /// Feeds one sample and returns the output. The first sample sets the state, so the output
@@ -64,7 +67,16 @@ impl BandLimitedDifferentiator {
     pub fn new(tau_s: f64, dt_s: f64) -> Self {
         let a = (-dt_s / tau_s).exp();
         let r = dt_s / tau_s;
-        Self { a, b1: 1.0 - a, c: r * a, d: 1.0 - a - r * a, inv_tau: 1.0 / tau_s, x1: 0.0, x2: 0.0, primed: false }
+        Self {
+            a,
+            b1: 1.0 - a,
+            c: r * a,
+            d: 1.0 - a - r * a,
+            inv_tau: 1.0 / tau_s,
+            x1: 0.0,
+            x2: 0.0,
+            primed: false,
+        }
     }
 
     /// Feeds one sample. The first sample sets both states, as if the input had been constant
@@ -80,7 +92,10 @@ impl BandLimitedDifferentiator {
             self.x2 = self.a * self.x2 + self.c * self.x1 + self.d * input;
             self.x1 = x1;
         }
-        Filtered { value: self.x2, derivative: (self.x1 - self.x2) * self.inv_tau }
+        Filtered {
+            value: self.x2,
+            derivative: (self.x1 - self.x2) * self.inv_tau,
+        }
     }
 
     pub fn reset(&mut self) {
@@ -95,7 +110,10 @@ mod tests {
     #[test]
     fn differentiator_recovers_the_slope_of_a_ramp_and_a_sine() {
         let mut d = BandLimitedDifferentiator::new(0.01, 1e-3);
-        let mut out = Filtered { value: 0.0, derivative: 0.0 };
+        let mut out = Filtered {
+            value: 0.0,
+            derivative: 0.0,
+        };
         for k in 0..1000 {
             out = d.update(3.0 - 2.5 * k as f64 * 1e-3);
         }

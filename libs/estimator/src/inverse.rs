@@ -22,7 +22,12 @@ pub struct InverseModelConfig {
 
 impl Default for InverseModelConfig {
     fn default() -> Self {
-        Self { differentiator_tau_s: 0.01, wheel_equation_weight: 0.5, min_speed_mps: 1.0, align_slip: true }
+        Self {
+            differentiator_tau_s: 0.01,
+            wheel_equation_weight: 0.5,
+            min_speed_mps: 1.0,
+            align_slip: true,
+        }
     }
 }
 
@@ -60,7 +65,11 @@ impl InverseModel {
             wheel_speed: filter(),
             torque: filter(),
             slip: filter(),
-            last: SlipFriction { slip: 0.0, friction: 0.0, valid: false },
+            last: SlipFriction {
+                slip: 0.0,
+                friction: 0.0,
+                valid: false,
+            },
         }
     }
 
@@ -85,12 +94,21 @@ impl InverseModel {
         let wheel = self.wheel_speed.update(m.wheel_speed_radps);
         let torque = self.torque.update(m.torque_nm);
         let force_vehicle_n = -v.mass_kg * speed.derivative;
-        let force_wheel_n = (v.wheel_inertia_kgm2 * wheel.derivative + torque.value) / v.wheel_radius_m;
+        let force_wheel_n =
+            (v.wheel_inertia_kgm2 * wheel.derivative + torque.value) / v.wheel_radius_m;
         let w = self.config.wheel_equation_weight;
         let friction = (w * force_wheel_n + (1.0 - w) * force_vehicle_n) / v.normal_force_n;
         let raw_slip = v.slip(m.speed_mps, m.wheel_speed_radps);
-        let slip = if self.config.align_slip { self.slip.update(raw_slip).value } else { raw_slip };
-        self.last = SlipFriction { slip, friction, valid: true };
+        let slip = if self.config.align_slip {
+            self.slip.update(raw_slip).value
+        } else {
+            raw_slip
+        };
+        self.last = SlipFriction {
+            slip,
+            friction,
+            valid: true,
+        };
         self.last
     }
 
@@ -99,6 +117,10 @@ impl InverseModel {
         self.wheel_speed.reset();
         self.torque.reset();
         self.slip.reset();
-        self.last = SlipFriction { slip: 0.0, friction: 0.0, valid: false };
+        self.last = SlipFriction {
+            slip: 0.0,
+            friction: 0.0,
+            valid: false,
+        };
     }
 }

@@ -15,7 +15,9 @@ pub struct Estimator {
 
 impl std::fmt::Debug for Estimator {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Estimator").field("variant", &self.variant()).finish_non_exhaustive()
+        f.debug_struct("Estimator")
+            .field("variant", &self.variant())
+            .finish_non_exhaustive()
     }
 }
 

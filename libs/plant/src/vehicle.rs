@@ -13,21 +13,30 @@ pub struct Vehicle {
     pub wheel_radius_m: f64,
     /// Normal load F_z [N].
     pub normal_force_n: f64,
+    /// Largest torque the brake can apply [N·m]; the controller's output scale.
+    pub max_brake_torque_nm: f64,
 }
 
 impl Vehicle {
     /// The authors' public simulation model (SPEC §5 profile `reference`).
-    pub const REFERENCE: Self = Self::with_weight(800.0, 0.45, 0.3);
-    /// The values printed in the paper (profile `paper-text`).
-    pub const PAPER_TEXT: Self = Self::with_weight(1600.0, 4500.0, 0.3);
+    pub const REFERENCE: Self = Self::with_weight(800.0, 0.45, 0.3, 3764.0);
+    /// The values printed in the paper (profile `paper-text`); braking its heavy wheel needs
+    /// about 150 kN·m.
+    pub const PAPER_TEXT: Self = Self::with_weight(1600.0, 4500.0, 0.3, 200_000.0);
 
     /// A vehicle whose normal load is its weight, F_z = M g.
-    pub const fn with_weight(mass_kg: f64, wheel_inertia_kgm2: f64, wheel_radius_m: f64) -> Self {
+    pub const fn with_weight(
+        mass_kg: f64,
+        wheel_inertia_kgm2: f64,
+        wheel_radius_m: f64,
+        max_brake_torque_nm: f64,
+    ) -> Self {
         Self {
             mass_kg,
             wheel_inertia_kgm2,
             wheel_radius_m,
             normal_force_n: mass_kg * GRAVITY_MPS2,
+            max_brake_torque_nm,
         }
     }
 
@@ -38,6 +47,7 @@ impl Vehicle {
             self.wheel_inertia_kgm2,
             self.wheel_radius_m,
             self.normal_force_n,
+            self.max_brake_torque_nm,
         ]
         .iter()
         .all(|x| x.is_finite() && *x > 0.0)

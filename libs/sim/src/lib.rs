@@ -2,7 +2,9 @@
 //! the order of SPEC §4 without any IPC. The multi-process stack must reproduce it bit for bit.
 
 use serde::Serialize;
-use slipstream_controller::{ControllerConfig, ControllerError, ControllerEvent, ControllerProfile, SlipController};
+use slipstream_controller::{
+    ControllerConfig, ControllerError, ControllerEvent, ControllerProfile, SlipController,
+};
 use slipstream_estimator::{BuildError, EstimatorConfig};
 use slipstream_plant::{Plant, PlantError, PlantStatus};
 use slipstream_scenarios::Scenario;
@@ -23,7 +25,13 @@ pub struct RunConfig {
 impl RunConfig {
     /// The default configuration of a variant on a scenario.
     pub fn new(scenario: Scenario, estimator: EstimatorConfig) -> Self {
-        Self { scenario, estimator, controller_profile: ControllerProfile::DEFAULT, loop_mode: None, seed: None }
+        Self {
+            scenario,
+            estimator,
+            controller_profile: ControllerProfile::DEFAULT,
+            loop_mode: None,
+            seed: None,
+        }
     }
 
     pub fn loop_mode(&self) -> LoopMode {
@@ -36,10 +44,13 @@ impl RunConfig {
 
     /// The controller configuration this run uses.
     pub fn controller_config(&self) -> ControllerConfig {
-        let radius = self.scenario.vehicle.wheel_radius_m;
+        let vehicle = &self.scenario.vehicle;
+        let (radius, brake) = (vehicle.wheel_radius_m, vehicle.max_brake_torque_nm);
         let mut config = match self.loop_mode() {
-            LoopMode::Closed => ControllerConfig::closed_loop(radius),
-            LoopMode::Open => ControllerConfig::open_loop(radius, self.scenario.open_loop_torque_nm()),
+            LoopMode::Closed => ControllerConfig::closed_loop(radius, brake),
+            LoopMode::Open => {
+                ControllerConfig::open_loop(radius, brake, self.scenario.open_loop_torque_nm())
+            }
         };
         config.profile = self.controller_profile;
         config
@@ -110,7 +121,12 @@ impl SummaryBuilder {
     }
 
     /// The summary, given the truth after the last tick.
-    pub fn finish(&self, config: &RunConfig, final_truth: &Truth, status: PlantStatus) -> RunSummary {
+    pub fn finish(
+        &self,
+        config: &RunConfig,
+        final_truth: &Truth,
+        status: PlantStatus,
+    ) -> RunSummary {
         RunSummary {
             scenario: config.scenario.name.clone(),
             estimator: config.estimator.variant.name().to_owned(),
@@ -122,14 +138,21 @@ impl SummaryBuilder {
             wheel_locked: self.wheel_locked || final_truth.wheel_locked != 0,
             stop_distance_m: final_truth.position_m,
             stop_time_s: final_truth.t_ns as f64 * 1e-9,
-            rmse: if self.ticks == 0 { 0.0 } else { (self.squared_error / self.ticks as f64).sqrt() },
+            rmse: if self.ticks == 0 {
+                0.0
+            } else {
+                (self.squared_error / self.ticks as f64).sqrt()
+            },
             fallback_ticks: self.fallback_ticks,
         }
     }
 }
 
 /// Runs the scenario to its end and calls `observe` with every tick's samples.
-pub fn run_with(config: &RunConfig, mut observe: impl FnMut(&TickRecord)) -> Result<RunSummary, SimError> {
+pub fn run_with(
+    config: &RunConfig,
+    mut observe: impl FnMut(&TickRecord),
+) -> Result<RunSummary, SimError> {
     let mut plant = Plant::new(config.scenario.plant_config(config.seed()))?;
     let mut estimator = config.estimator.build(config.scenario.vehicle)?;
     let mut controller = SlipController::new(config.controller_config())?;

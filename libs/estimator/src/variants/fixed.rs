@@ -13,7 +13,11 @@ impl OptimalSlipEstimator for FixedSetPoint {
     }
 
     fn estimate(&mut self, _input: &EstimatorInput) -> RawEstimate {
-        RawEstimate { optimal_slip: self.slip, sigma: f64::NAN, valid: true }
+        RawEstimate {
+            optimal_slip: self.slip,
+            sigma: f64::NAN,
+            valid: true,
+        }
     }
 
     fn reset(&mut self) {}

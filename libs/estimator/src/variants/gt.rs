@@ -12,7 +12,11 @@ impl OptimalSlipEstimator for GroundTruth {
 
     fn estimate(&mut self, input: &EstimatorInput) -> RawEstimate {
         if input.true_optimal_slip.is_finite() {
-            RawEstimate { optimal_slip: input.true_optimal_slip, sigma: 0.0, valid: true }
+            RawEstimate {
+                optimal_slip: input.true_optimal_slip,
+                sigma: 0.0,
+                valid: true,
+            }
         } else {
             RawEstimate::INVALID
         }

@@ -38,7 +38,11 @@ pub struct RawEstimate {
 
 impl RawEstimate {
     /// No usable estimate.
-    pub const INVALID: Self = Self { optimal_slip: f64::NAN, sigma: f64::NAN, valid: false };
+    pub const INVALID: Self = Self {
+        optimal_slip: f64::NAN,
+        sigma: f64::NAN,
+        valid: false,
+    };
 }
 
 /// One estimator of the optimal slip, fed one (λ̂, μ̂) pair per tick.

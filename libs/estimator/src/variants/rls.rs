@@ -42,7 +42,13 @@ impl Default for RlsConfig {
 /// The regressor H(λ).
 #[inline]
 fn regressor(slip: f64) -> Vector5 {
-    Vector5::new(1.0, slip, (-RATES[0] * slip).exp(), (-RATES[1] * slip).exp(), (-RATES[2] * slip).exp())
+    Vector5::new(
+        1.0,
+        slip,
+        (-RATES[0] * slip).exp(),
+        (-RATES[1] * slip).exp(),
+        (-RATES[2] * slip).exp(),
+    )
 }
 
 /// Finds the peak of H(λ) θ on [0, 1] without a fine scan: the curve is evaluated on a coarse
@@ -59,7 +65,9 @@ impl PeakFinder {
 
     pub fn new() -> Self {
         let n = Self::INTERVALS;
-        Self { grid: (0..=n).map(|i| regressor(i as f64 / n as f64)).collect() }
+        Self {
+            grid: (0..=n).map(|i| regressor(i as f64 / n as f64)).collect(),
+        }
     }
 
     /// Slip in [0, 1] that maximises H(λ) θ.
@@ -75,7 +83,10 @@ impl PeakFinder {
             }
         }
         let step = 1.0 / n as f64;
-        let (mut lo, mut hi) = (best.saturating_sub(1) as f64 * step, (best + 1).min(n) as f64 * step);
+        let (mut lo, mut hi) = (
+            best.saturating_sub(1) as f64 * step,
+            (best + 1).min(n) as f64 * step,
+        );
         let mut x = best as f64 * step;
         for _ in 0..12 {
             let (d1, d2) = derivatives(theta, x);
@@ -86,14 +97,22 @@ impl PeakFinder {
             }
             // Newton on f' = 0 where the curve is concave, bisection of the bracket elsewhere.
             let newton = x - d1 / d2;
-            let next = if d2 < 0.0 && newton > lo && newton < hi { newton } else { 0.5 * (lo + hi) };
+            let next = if d2 < 0.0 && newton > lo && newton < hi {
+                newton
+            } else {
+                0.5 * (lo + hi)
+            };
             let done = (next - x).abs() < 1e-10;
             x = next;
             if done {
                 break;
             }
         }
-        if regressor(x).dot(theta) >= best_value { x } else { best as f64 * step }
+        if regressor(x).dot(theta) >= best_value {
+            x
+        } else {
+            best as f64 * step
+        }
     }
 }
 
@@ -131,7 +150,13 @@ impl Rls {
         let theta = Vector5::from(config.initial_parameters);
         let peaks = PeakFinder::new();
         let optimal_slip = peaks.peak(&theta);
-        Self { config, theta, covariance: Matrix5::identity() * config.initial_covariance, peaks, optimal_slip }
+        Self {
+            config,
+            theta,
+            covariance: Matrix5::identity() * config.initial_covariance,
+            peaks,
+            optimal_slip,
+        }
     }
 
     /// Current parameter estimate θ.
@@ -175,7 +200,11 @@ impl OptimalSlipEstimator for Rls {
             self.update(input.slip.clamp(0.0, 1.0), input.friction);
             self.optimal_slip = self.peaks.peak(&self.theta);
         }
-        RawEstimate { optimal_slip: self.optimal_slip, sigma: f64::NAN, valid: true }
+        RawEstimate {
+            optimal_slip: self.optimal_slip,
+            sigma: f64::NAN,
+            valid: true,
+        }
     }
 
     fn reset(&mut self) {
@@ -192,7 +221,11 @@ mod tests {
     fn scan(theta: &Vector5, points: usize) -> f64 {
         (0..=points)
             .map(|i| i as f64 / points as f64)
-            .max_by(|a, b| regressor(*a).dot(theta).total_cmp(&regressor(*b).dot(theta)))
+            .max_by(|a, b| {
+                regressor(*a)
+                    .dot(theta)
+                    .total_cmp(&regressor(*b).dot(theta))
+            })
             .unwrap()
     }
 
@@ -225,18 +258,28 @@ mod tests {
             // Same peak as the authors' 5000-point scan, to the scan's own resolution…
             assert!((fast - scan(theta, 5000)).abs() <= 2e-4, "θ = {theta:?}");
             // …and never a lower curve value than a 200,000-point scan finds.
-            assert!((fast - dense).abs() <= 1e-5 || value(fast) >= value(dense), "θ = {theta:?}: {fast} vs {dense}");
+            assert!(
+                (fast - dense).abs() <= 1e-5 || value(fast) >= value(dense),
+                "θ = {theta:?}: {fast} vs {dense}"
+            );
         }
     }
 
     #[test]
     fn fit_over_the_whole_curve_peaks_near_the_true_optimum() {
-        for surface in [SurfaceCode::DryAsphalt, SurfaceCode::WetAsphalt, SurfaceCode::Snow] {
+        for surface in [
+            SurfaceCode::DryAsphalt,
+            SurfaceCode::WetAsphalt,
+            SurfaceCode::Snow,
+        ] {
             let friction = Friction::of_surface(surface).unwrap();
             let peak = PeakFinder::new().peak(&fit(&friction));
             // The five regressors approximate Burckhardt curves only roughly: on wet asphalt
             // the fitted peak sits about 0.02 above the true one even on perfect data.
-            assert!((peak - friction.optimum().slip).abs() < 0.03, "{surface}: {peak}");
+            assert!(
+                (peak - friction.optimum().slip).abs() < 0.03,
+                "{surface}: {peak}"
+            );
         }
     }
 
@@ -244,7 +287,14 @@ mod tests {
     fn non_finite_pairs_are_ignored() {
         let mut rls = Rls::new(RlsConfig::default());
         let before = rls.parameters();
-        let input = EstimatorInput { tick: 0, t_ns: 0, slip: f64::NAN, friction: 0.3, valid: true, true_optimal_slip: f64::NAN };
+        let input = EstimatorInput {
+            tick: 0,
+            t_ns: 0,
+            slip: f64::NAN,
+            friction: 0.3,
+            valid: true,
+            true_optimal_slip: f64::NAN,
+        };
         let out = rls.estimate(&input);
         assert_eq!(rls.parameters(), before);
         assert!(out.optimal_slip.is_finite());

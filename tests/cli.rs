@@ -1,0 +1,119 @@
+//! The `slipstream` binary as a user calls it.
+
+use std::process::{Command, Output};
+
+fn slipstream(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_slipstream"))
+        .args(args)
+        .output()
+        .expect("slipstream runs")
+}
+
+fn stderr(out: &Output) -> String {
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+#[test]
+fn sim_json_has_the_summary_fields() {
+    let out = slipstream(&[
+        "sim",
+        "--scenario",
+        "w",
+        "--estimator",
+        "gt",
+        "--seed",
+        "7",
+        "--json",
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let text = String::from_utf8(out.stdout).unwrap();
+    assert_eq!(text.lines().count(), 1, "one JSON object on stdout: {text}");
+    let json: serde_json::Value = serde_json::from_str(&text).unwrap();
+    assert_eq!(json["scenario"], "w");
+    assert_eq!(json["estimator"], "gt");
+    assert_eq!(json["loop"], "closed");
+    assert_eq!(json["seed"], 7);
+    assert_eq!(json["stopped"], true);
+    assert_eq!(json["wheel_locked"], false);
+    assert_eq!(json["rmse"], 0.0);
+    let ticks = json["ticks"].as_u64().unwrap();
+    let time = json["stop_time_s"].as_f64().unwrap();
+    assert!((ticks as f64 * 1e-3 - time).abs() < 1e-9, "{json}");
+    let distance = json["stop_distance_m"].as_f64().unwrap();
+    assert!((390.0..410.0).contains(&distance), "{json}");
+}
+
+#[test]
+fn open_loop_flag_and_readable_summary() {
+    let out = slipstream(&[
+        "sim",
+        "--scenario",
+        "dw",
+        "--estimator",
+        "rls",
+        "--loop",
+        "open",
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let text = String::from_utf8(out.stdout).unwrap();
+    assert!(text.contains("rls (open loop"), "{text}");
+    assert!(text.contains("the wheel locked"), "{text}");
+    assert!(text.contains("λ* RMSE"), "{text}");
+}
+
+#[test]
+fn unknown_names_list_the_valid_ones() {
+    let out = slipstream(&["sim", "--scenario", "glacier", "--estimator", "rls"]);
+    assert!(!out.status.success());
+    assert!(
+        stderr(&out).contains("unknown scenario `glacier`") && stderr(&out).contains("dws, ds, dw"),
+        "{}",
+        stderr(&out)
+    );
+    let out = slipstream(&["sim", "--scenario", "d", "--estimator", "lstm"]);
+    assert!(!out.status.success());
+    assert!(
+        stderr(&out).contains("unknown estimator `lstm`; valid: gt, fixed, rls"),
+        "{}",
+        stderr(&out)
+    );
+    let out = slipstream(&["sim", "--scenario", "d", "--controller", "bang-bang"]);
+    assert!(
+        stderr(&out).contains("valid: tuned, authors"),
+        "{}",
+        stderr(&out)
+    );
+}
+
+#[test]
+fn scenarios_lists_the_suite() {
+    let out = slipstream(&["scenarios"]);
+    assert!(out.status.success());
+    let text = String::from_utf8(out.stdout).unwrap();
+    assert_eq!(text.lines().count(), 18, "{text}");
+    assert!(text.lines().any(|l| l.starts_with("dws ")), "{text}");
+}
+
+#[test]
+fn trace_writes_one_row_per_tick() {
+    let path = std::env::temp_dir().join(format!("slipstream-trace-{}.csv", std::process::id()));
+    let out = slipstream(&[
+        "sim",
+        "--scenario",
+        "d",
+        "--estimator",
+        "fixed",
+        "--json",
+        "--trace",
+        path.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let csv = std::fs::read_to_string(&path).unwrap();
+    std::fs::remove_file(&path).unwrap();
+    assert_eq!(
+        csv.lines().count() as u64,
+        json["ticks"].as_u64().unwrap() + 1
+    );
+    assert!(csv.starts_with("t_s,position_m"));
+}
