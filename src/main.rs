@@ -142,9 +142,9 @@ fn summary_text(config: &RunConfig, s: &RunSummary) -> String {
         s.controller,
         s.seed,
         if s.wheel_locked {
-            ", the wheel locked"
+            format!(", the wheel locked for {} ms", s.locked_ticks)
         } else {
-            ""
+            String::new()
         },
         s.stop_distance_m,
         s.stop_time_s,

@@ -57,7 +57,7 @@ fn open_loop_flag_and_readable_summary() {
     assert!(out.status.success(), "{}", stderr(&out));
     let text = String::from_utf8(out.stdout).unwrap();
     assert!(text.contains("rls (open loop"), "{text}");
-    assert!(text.contains("the wheel locked"), "{text}");
+    assert!(text.contains("the wheel locked for "), "{text}");
     assert!(text.contains("λ* RMSE"), "{text}");
 }
 

@@ -94,6 +94,8 @@ pub struct RunSummary {
     pub stopped: bool,
     /// Whether the wheel locked (slip ≥ 0.99) at any tick.
     pub wheel_locked: bool,
+    /// Ticks on which it was locked: a brief lock at a surface change is not a skid to a stop.
+    pub locked_ticks: u64,
     pub stop_distance_m: f64,
     pub stop_time_s: f64,
     /// RMSE of the offered set point λ̂* against the true λ*, over every tick.
@@ -107,7 +109,7 @@ pub struct RunSummary {
 pub struct SummaryBuilder {
     ticks: u64,
     squared_error: f64,
-    wheel_locked: bool,
+    locked_ticks: u64,
     fallback_ticks: u64,
 }
 
@@ -116,7 +118,7 @@ impl SummaryBuilder {
         let error = record.estimate.optimal_slip - record.truth.optimal_slip;
         self.squared_error += error * error;
         self.ticks += 1;
-        self.wheel_locked |= record.truth.wheel_locked != 0;
+        self.locked_ticks += u64::from(record.truth.wheel_locked);
         self.fallback_ticks += u64::from(record.command.fallback);
     }
 
@@ -135,7 +137,8 @@ impl SummaryBuilder {
             seed: config.seed(),
             ticks: self.ticks,
             stopped: status == PlantStatus::Stopped,
-            wheel_locked: self.wheel_locked || final_truth.wheel_locked != 0,
+            wheel_locked: self.locked_ticks > 0 || final_truth.wheel_locked != 0,
+            locked_ticks: self.locked_ticks,
             stop_distance_m: final_truth.position_m,
             stop_time_s: final_truth.t_ns as f64 * 1e-9,
             rmse: if self.ticks == 0 {
