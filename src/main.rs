@@ -10,6 +10,7 @@ use std::io::Write;
 use std::process::ExitCode;
 
 mod trace;
+mod train;
 
 #[derive(Parser)]
 #[command(
@@ -28,6 +29,8 @@ enum Command {
     Sim(SimArgs),
     /// List the scenario suite.
     Scenarios,
+    /// Train mlp-s and mlp-d on the dataset of SPEC §8 and write their weights and card.
+    Train(train::TrainArgs),
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -50,6 +53,10 @@ struct SimArgs {
     /// Sensor-noise seed; the scenario's by default.
     #[arg(long)]
     seed: Option<u64>,
+    /// Folder with mlp-s.safetensors and mlp-d.safetensors for the learned variants;
+    /// the models shipped in models/ by default.
+    #[arg(long, value_name = "DIR")]
+    models: Option<std::path::PathBuf>,
     /// Controller gains profile (`tuned` or `authors`).
     #[arg(long, default_value = ControllerProfile::DEFAULT.name)]
     controller: String,
@@ -75,6 +82,7 @@ fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Sim(args) => sim(args),
         Command::Scenarios => scenarios(),
+        Command::Train(args) => train::train(args),
     }
 }
 
@@ -90,7 +98,10 @@ fn variant(name: &str) -> Result<VariantCode> {
 
 fn sim(args: SimArgs) -> Result<()> {
     let scenario = slipstream_scenarios::load(&args.scenario)?;
-    let estimator = EstimatorConfig::for_variant(variant(&args.estimator)?);
+    let mut estimator = EstimatorConfig::for_variant(variant(&args.estimator)?);
+    if let Some(dir) = &args.models {
+        estimator.learned.models = slipstream_estimator::learned::ModelSource::Dir(dir.clone());
+    }
     let mut config = RunConfig::new(scenario, estimator);
     config.controller_profile = ControllerProfile::from_name(&args.controller)?;
     config.loop_mode = args.loop_mode.map(|l| match l {

@@ -73,7 +73,7 @@ fn unknown_names_list_the_valid_ones() {
     let out = slipstream(&["sim", "--scenario", "d", "--estimator", "lstm"]);
     assert!(!out.status.success());
     assert!(
-        stderr(&out).contains("unknown estimator `lstm`; valid: gt, fixed, rls"),
+        stderr(&out).contains("unknown estimator `lstm`; valid: gt, fixed, rls, mlp-s, mlp-d, kal"),
         "{}",
         stderr(&out)
     );
@@ -116,4 +116,63 @@ fn trace_writes_one_row_per_tick() {
         json["ticks"].as_u64().unwrap() + 1
     );
     assert!(csv.starts_with("t_s,position_m"));
+}
+
+#[test]
+fn train_writes_models_and_card_that_sim_can_use() {
+    let dir = std::env::temp_dir().join(format!("slipstream-train-{}", std::process::id()));
+    let out = slipstream(&[
+        "train",
+        "--epochs",
+        "1",
+        "--seed",
+        "5",
+        "--out",
+        dir.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let report = String::from_utf8(out.stdout).unwrap();
+    assert!(
+        report.contains("mlp-s") && report.contains("mlp-d") && report.contains("validation"),
+        "{report}"
+    );
+    let card: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("card.json")).unwrap()).unwrap();
+    assert_eq!(card["seed"], 5);
+    assert_eq!(card["epochs"], 1);
+    assert_eq!(card["learning"].as_array().unwrap().len(), 2);
+    assert!(card["training_seconds"].as_f64().unwrap() > 0.0);
+    assert!(
+        stderr(&out).contains("epoch 1/1"),
+        "progress is shown: {}",
+        stderr(&out)
+    );
+    let out = slipstream(&[
+        "sim",
+        "--scenario",
+        "s",
+        "--estimator",
+        "kal",
+        "--models",
+        dir.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    std::fs::remove_file(dir.join("mlp-d.safetensors")).unwrap();
+    let out = slipstream(&[
+        "sim",
+        "--scenario",
+        "s",
+        "--estimator",
+        "kal",
+        "--models",
+        dir.to_str().unwrap(),
+    ]);
+    assert!(!out.status.success());
+    assert!(
+        stderr(&out).contains("mlp-d.safetensors"),
+        "{}",
+        stderr(&out)
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -1,5 +1,6 @@
 //! Variants as named configurations of the one estimator pipeline.
 
+use crate::learned::{self, Learned, LearnedConfig, ModelError, NetworkKind};
 use crate::variants::{FixedSetPoint, GroundTruth, OptimalSlipEstimator, Rls, RlsConfig};
 use crate::{Estimator, InverseModelConfig};
 use slipstream_plant::Vehicle;
@@ -13,6 +14,8 @@ pub struct EstimatorConfig {
     /// Set point of the `fixed` variant.
     pub fixed_slip: f64,
     pub rls: RlsConfig,
+    /// Settings of `mlp-s`, `mlp-d` and `kal`.
+    pub learned: LearnedConfig,
     /// Time constant of the output low-pass 1 / (τ s + 1); `None` leaves the output unfiltered.
     pub output_filter_tau_s: Option<f64>,
 }
@@ -26,6 +29,8 @@ pub enum BuildError {
     FixedSlip(f64),
     #[error("output filter time constant {0} s must be finite and positive")]
     FilterTau(f64),
+    #[error(transparent)]
+    Model(#[from] ModelError),
 }
 
 impl EstimatorConfig {
@@ -45,13 +50,14 @@ impl EstimatorConfig {
             inverse_model: InverseModelConfig::default(),
             fixed_slip: Self::DEFAULT_FIXED_SLIP,
             rls: RlsConfig::default(),
+            learned: LearnedConfig::default(),
             output_filter_tau_s: filtered.then_some(Self::OUTPUT_FILTER_TAU_S),
         }
     }
 
     /// Variants this build can run.
     pub fn available() -> &'static [VariantCode] {
-        &[VariantCode::Gt, VariantCode::Fixed, VariantCode::Rls]
+        VariantCode::ALL
     }
 
     /// Names of [`EstimatorConfig::available`].
@@ -77,7 +83,11 @@ impl EstimatorConfig {
                 })
             }
             VariantCode::Rls => Box::new(Rls::new(self.rls)),
-            other => return Err(BuildError::Unavailable(other)),
+            variant @ (VariantCode::MlpS | VariantCode::MlpD | VariantCode::Kal) => {
+                let kind = NetworkKind::of(variant).ok_or(BuildError::Unavailable(variant))?;
+                let net = learned::load(kind, &self.learned.models)?;
+                Box::new(Learned::new(variant, net, self.learned.clone())?)
+            }
         };
         Ok(Estimator::new(
             vehicle,

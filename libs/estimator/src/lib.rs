@@ -8,6 +8,7 @@
 mod config;
 pub mod filters;
 mod inverse;
+pub mod learned;
 mod pipeline;
 pub mod variants;
 

@@ -1,0 +1,178 @@
+//! The learned variants (SPEC §7): `mlp-s`, `mlp-d` (MC dropout) and `kal` (MC dropout + Kalman
+//! filter), with the real-time kernels they run on.
+//!
+//! A delay line takes one (λ̂, μ̂) pair every 5 ms; each time it does, the network runs on the 50
+//! newest pairs and the estimate is refreshed; between samples the latest estimate stands.
+
+mod delay_line;
+mod dropout;
+mod kalman;
+mod model;
+mod network;
+
+pub use delay_line::DelayLine;
+pub use dropout::{dense_mc_dropout, GapSampler, McDropout, McEstimate};
+pub use kalman::{KalmanConfig, KalmanModel, SlipKalman};
+pub use model::{
+    load, load_file, parse, ModelError, ModelSource, NetworkKind, SHIPPED_MLP_D, SHIPPED_MLP_S,
+};
+pub use network::{Mlp, HIDDEN, INPUT};
+
+use crate::variants::{EstimatorInput, OptimalSlipEstimator, RawEstimate};
+use slipstream_schemas::VariantCode;
+
+/// Settings of the learned variants.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LearnedConfig {
+    /// Pairs in the network's window.
+    pub taps: usize,
+    /// The delay line takes a pair every this many ticks.
+    pub sample_every_ticks: u64,
+    /// Stochastic passes of `mlp-d` and `kal`.
+    pub passes: usize,
+    /// Seed of the dropout masks.
+    pub seed: u64,
+    /// Add the τ⁻¹ model-precision term to the MC variance (off, as the authors).
+    pub tau_inverse: Option<f64>,
+    pub kalman: KalmanConfig,
+    /// Where the weights come from.
+    pub models: ModelSource,
+}
+
+impl Default for LearnedConfig {
+    fn default() -> Self {
+        Self {
+            taps: 50,
+            sample_every_ticks: 5,
+            passes: 100,
+            seed: 1,
+            tau_inverse: None,
+            kalman: KalmanConfig::default(),
+            models: ModelSource::Shipped,
+        }
+    }
+}
+
+/// Output clipping of the networks (SPEC §7).
+pub const OUTPUT_RANGE: (f64, f64) = (0.001, 1.0);
+
+enum Head {
+    Standard,
+    Dropout(McDropout),
+    DropoutKalman(McDropout, SlipKalman),
+}
+
+/// One learned estimator: delay line → network (plain, MC dropout, or MC dropout + Kalman).
+pub struct Learned {
+    variant: VariantCode,
+    config: LearnedConfig,
+    net: Mlp,
+    delay: DelayLine,
+    window: Vec<f32>,
+    head: Head,
+    last: RawEstimate,
+}
+
+impl Learned {
+    /// Builds `mlp-s`, `mlp-d` or `kal`; the network must take `2 × taps` inputs.
+    pub fn new(variant: VariantCode, net: Mlp, config: LearnedConfig) -> Result<Self, ModelError> {
+        let head = match variant {
+            VariantCode::MlpS => Head::Standard,
+            VariantCode::MlpD => Head::Dropout(McDropout::new(&net, config.passes, config.seed)?),
+            VariantCode::Kal => Head::DropoutKalman(
+                McDropout::new(&net, config.passes, config.seed)?,
+                SlipKalman::new(config.kalman),
+            ),
+            other => return Err(ModelError::NotLearned(other)),
+        };
+        if 2 * config.taps != INPUT {
+            return Err(ModelError::Window {
+                taps: config.taps,
+                inputs: INPUT,
+            });
+        }
+        Ok(Self {
+            variant,
+            delay: DelayLine::new(config.taps, config.sample_every_ticks),
+            window: vec![0.0; INPUT],
+            config,
+            net,
+            head,
+            last: RawEstimate {
+                optimal_slip: f64::NAN,
+                sigma: f64::NAN,
+                valid: false,
+            },
+        })
+    }
+
+    /// Runs the network on the current window.
+    fn evaluate(&mut self) -> RawEstimate {
+        let (lo, hi) = OUTPUT_RANGE;
+        self.window.copy_from_slice(self.delay.window());
+        match &mut self.head {
+            Head::Standard => {
+                let y = f64::from(self.net.forward(&self.window));
+                RawEstimate {
+                    optimal_slip: y.clamp(lo, hi),
+                    sigma: f64::NAN,
+                    valid: y.is_finite(),
+                }
+            }
+            Head::Dropout(mc) => {
+                let e = mc.run(&self.net, &self.window);
+                let variance = e.variance + self.config.tau_inverse.unwrap_or(0.0);
+                RawEstimate {
+                    optimal_slip: e.mean.clamp(lo, hi),
+                    sigma: variance.sqrt(),
+                    valid: e.mean.is_finite(),
+                }
+            }
+            Head::DropoutKalman(mc, kalman) => {
+                let e = mc.run(&self.net, &self.window);
+                let variance = e.variance + self.config.tau_inverse.unwrap_or(0.0);
+                let x = kalman.update(e.mean.clamp(lo, hi), variance);
+                RawEstimate {
+                    optimal_slip: x,
+                    sigma: variance.sqrt(),
+                    valid: x.is_finite(),
+                }
+            }
+        }
+    }
+}
+
+impl OptimalSlipEstimator for Learned {
+    fn variant(&self) -> VariantCode {
+        self.variant
+    }
+
+    fn estimate(&mut self, input: &EstimatorInput) -> RawEstimate {
+        let usable = input.valid && input.slip.is_finite() && input.friction.is_finite();
+        if usable
+            && self
+                .delay
+                .offer(input.tick, input.slip as f32, input.friction as f32)
+        {
+            self.last = self.evaluate();
+        }
+        self.last
+    }
+
+    fn reset(&mut self) {
+        self.delay.reset();
+        self.last = RawEstimate {
+            optimal_slip: f64::NAN,
+            sigma: f64::NAN,
+            valid: false,
+        };
+        match &mut self.head {
+            Head::Standard => {}
+            Head::Dropout(mc) => mc.reseed(self.config.seed),
+            Head::DropoutKalman(mc, kalman) => {
+                mc.reseed(self.config.seed);
+                *kalman = SlipKalman::new(self.config.kalman);
+            }
+        }
+    }
+}

@@ -1,0 +1,291 @@
+//! The training set (paper §3.1, SPEC §8): Burckhardt curves along the diagonal of the friction
+//! cube, sampled at 1000 slips with noisy friction, cut into windows of 50 points.
+
+use rand::rngs::StdRng;
+use rand::{RngExt, SeedableRng};
+use rand_distr::{Distribution, Normal};
+use serde::Serialize;
+use slipstream_plant::Friction;
+use slipstream_schemas::SurfaceCode;
+
+/// How the dataset is made.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct DatasetConfig {
+    /// Curves along the cube diagonal.
+    pub curves: usize,
+    /// (c1, c2, c3) at the two ends of the diagonal.
+    pub diagonal_start: [f64; 3],
+    pub diagonal_end: [f64; 3],
+    /// Slip points per curve on [0, 1].
+    pub points: usize,
+    /// Standard deviation of the noise added to μ.
+    pub friction_noise: f64,
+    /// Points per window (pairs fed to the network).
+    pub window: usize,
+    /// Curves for training, validation and test (the rest of `curves`).
+    pub train_curves: usize,
+    pub validation_curves: usize,
+    /// Seed of the split and of the noise.
+    pub seed: u64,
+}
+
+impl Default for DatasetConfig {
+    fn default() -> Self {
+        Self {
+            curves: 35,
+            diagonal_start: [0.19, 94.93, 0.06],
+            diagonal_end: [2.0, 6.0, 0.7],
+            points: 1000,
+            friction_noise: 0.005,
+            window: 50,
+            train_curves: 25,
+            validation_curves: 5,
+            seed: 1,
+        }
+    }
+}
+
+/// Windows and their targets, row-major: `inputs` holds `2 × window` values per window.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Windows {
+    pub inputs: Vec<f32>,
+    pub targets: Vec<f32>,
+    /// Index of the curve each window comes from (into the diagonal, or the surface code).
+    pub curve: Vec<u16>,
+}
+
+impl Windows {
+    pub fn len(&self) -> usize {
+        self.targets.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.targets.is_empty()
+    }
+
+    /// Input of window `i`.
+    pub fn input(&self, i: usize) -> &[f32] {
+        let width = self.inputs.len() / self.targets.len().max(1);
+        &self.inputs[i * width..(i + 1) * width]
+    }
+
+    /// RMSE of predicting the mean target, the bar a network must clear.
+    pub fn rmse_of_mean(&self, mean: f64) -> f64 {
+        let sq: f64 = self
+            .targets
+            .iter()
+            .map(|t| (f64::from(*t) - mean).powi(2))
+            .sum();
+        (sq / self.len() as f64).sqrt()
+    }
+}
+
+/// Which curves went where.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Split {
+    pub train: Vec<usize>,
+    pub validation: Vec<usize>,
+    pub test: Vec<usize>,
+}
+
+/// The whole dataset.
+#[derive(Debug, Clone)]
+pub struct Dataset {
+    pub config: DatasetConfig,
+    pub split: Split,
+    pub train: Windows,
+    pub validation: Windows,
+    pub test: Windows,
+    /// The reference surfaces, kept out of training.
+    pub dry: Windows,
+    pub wet: Windows,
+    pub snow: Windows,
+}
+
+impl DatasetConfig {
+    /// Burckhardt parameters of diagonal curve `i`.
+    pub fn curve(&self, i: usize) -> Friction {
+        let t = i as f64 / (self.curves - 1).max(1) as f64;
+        let [a, b] = [self.diagonal_start, self.diagonal_end];
+        let lerp = |k: usize| a[k] + t * (b[k] - a[k]);
+        Friction::Burckhardt {
+            c1: lerp(0),
+            c2: lerp(1),
+            c3: lerp(2),
+        }
+    }
+
+    /// Windows per curve.
+    pub fn windows_per_curve(&self) -> usize {
+        self.points - self.window + 1
+    }
+
+    /// Generates the dataset; the same configuration gives the same bytes.
+    pub fn generate(&self) -> Dataset {
+        let mut rng = StdRng::seed_from_u64(self.seed);
+        let split = self.split(&mut rng);
+
+        // Noise is drawn per curve in a fixed order (diagonal, then D, W, S) so that a curve's
+        // windows do not depend on the split.
+        let noise = Normal::new(0.0, self.friction_noise).expect("finite noise");
+        let mut noisy: Vec<Vec<(f32, f32)>> = Vec::with_capacity(self.curves + 3);
+        let references = [
+            SurfaceCode::DryAsphalt,
+            SurfaceCode::WetAsphalt,
+            SurfaceCode::Snow,
+        ];
+        let mut frictions: Vec<Friction> = (0..self.curves).map(|i| self.curve(i)).collect();
+        frictions.extend(
+            references
+                .iter()
+                .map(|s| Friction::of_surface(*s).expect("named surface")),
+        );
+        for friction in &frictions {
+            noisy.push(self.sample(friction, &noise, &mut rng));
+        }
+        let windows = |curves: &[usize]| {
+            let mut w = Windows::default();
+            for &c in curves {
+                self.cut(&noisy[c], frictions[c].optimum().slip, c as u16, &mut w);
+            }
+            w
+        };
+        Dataset {
+            train: windows(&split.train),
+            validation: windows(&split.validation),
+            test: windows(&split.test),
+            dry: windows(&[self.curves]),
+            wet: windows(&[self.curves + 1]),
+            snow: windows(&[self.curves + 2]),
+            split,
+            config: self.clone(),
+        }
+    }
+
+    /// Splits the curves by block along the diagonal: the curves are cut into as many
+    /// consecutive blocks as there are validation curves, and each block gives one validation
+    /// and one test curve drawn at random. The two end curves always train, so every held-out
+    /// curve lies between trained ones, as the reference surfaces do; a purely random split can
+    /// hold out an end of the diagonal and then scores extrapolation instead.
+    fn split(&self, rng: &mut StdRng) -> Split {
+        let held_out = self.curves - self.train_curves;
+        let test_curves = held_out - self.validation_curves;
+        let blocks = self.validation_curves.max(test_curves).max(1);
+        let (mut validation, mut test) = (Vec::new(), Vec::new());
+        for b in 0..blocks {
+            let lo = (b * self.curves / blocks).max(1);
+            let hi = ((b + 1) * self.curves / blocks).min(self.curves - 1);
+            let mut candidates: Vec<usize> = (lo..hi).collect();
+            for i in (1..candidates.len()).rev() {
+                candidates.swap(i, rng.random_range(0..=i));
+            }
+            let mut picks = candidates.into_iter();
+            if validation.len() < self.validation_curves {
+                validation.extend(picks.next());
+            }
+            if test.len() < test_curves {
+                test.extend(picks.next());
+            }
+        }
+        validation.sort_unstable();
+        test.sort_unstable();
+        let train = (0..self.curves)
+            .filter(|c| !validation.contains(c) && !test.contains(c))
+            .collect();
+        Split {
+            train,
+            validation,
+            test,
+        }
+    }
+
+    fn sample(
+        &self,
+        friction: &Friction,
+        noise: &Normal<f64>,
+        rng: &mut StdRng,
+    ) -> Vec<(f32, f32)> {
+        (0..self.points)
+            .map(|k| {
+                let slip = k as f64 / (self.points - 1) as f64;
+                (slip as f32, (friction.mu(slip) + noise.sample(rng)) as f32)
+            })
+            .collect()
+    }
+
+    /// Cuts windows of consecutive points, stride 1. Each window is laid out like the live
+    /// delay line, newest first: the highest slip first, as in a braking transient where the
+    /// slip rises through the curve.
+    fn cut(&self, curve: &[(f32, f32)], optimal_slip: f64, id: u16, out: &mut Windows) {
+        for start in 0..self.windows_per_curve() {
+            for &(slip, friction) in curve[start..start + self.window].iter().rev() {
+                out.inputs.push(slip);
+                out.inputs.push(friction);
+            }
+            out.targets.push(optimal_slip as f32);
+            out.curve.push(id);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn counts_are_those_of_the_paper() {
+        let d = DatasetConfig::default().generate();
+        assert_eq!(d.config.windows_per_curve(), 951);
+        assert_eq!(
+            (d.train.len(), d.validation.len(), d.test.len()),
+            (23_775, 4_755, 4_755)
+        );
+        assert_eq!(d.train.len() + d.validation.len() + d.test.len(), 33_285);
+        assert_eq!((d.dry.len(), d.wet.len(), d.snow.len()), (951, 951, 951));
+        assert_eq!(d.train.inputs.len(), 23_775 * 100);
+    }
+
+    #[test]
+    fn no_test_curve_is_trained_on() {
+        let d = DatasetConfig::default().generate();
+        let trained: std::collections::BTreeSet<u16> = d.train.curve.iter().copied().collect();
+        assert_eq!(trained.len(), 25);
+        for held_out in d.test.curve.iter().chain(&d.validation.curve) {
+            assert!(!trained.contains(held_out));
+        }
+        // And the windows themselves (same λ grid, so compare the friction values).
+        let train_rows: std::collections::HashSet<Vec<u32>> = (0..d.train.len())
+            .map(|i| d.train.input(i).iter().map(|x| x.to_bits()).collect())
+            .collect();
+        assert!((0..d.test.len()).all(|i| !train_rows.contains(
+            &d.test
+                .input(i)
+                .iter()
+                .map(|x| x.to_bits())
+                .collect::<Vec<_>>()
+        )));
+    }
+
+    #[test]
+    fn windows_are_newest_first_and_seeded() {
+        let config = DatasetConfig::default();
+        let d = config.generate();
+        let w = d.train.input(0);
+        assert_eq!(w.len(), 100);
+        assert!(
+            w[0] > w[2],
+            "slip descends along the window: {} then {}",
+            w[0],
+            w[2]
+        );
+        assert_eq!(d.train, config.generate().train);
+        let other = DatasetConfig { seed: 2, ..config }.generate();
+        assert_ne!(d.split, other.split);
+        // The diagonal spans λ* from snow-like to cobblestone-like.
+        assert!((config.curve(0).optimum().slip - 0.060).abs() < 1e-3);
+        assert!(config.curve(34).optimum().slip > 0.45);
+        // Held-out curves are inside the trained range.
+        assert!(d.split.train.contains(&0) && d.split.train.contains(&34));
+        assert_eq!((d.split.validation.len(), d.split.test.len()), (5, 5));
+    }
+}

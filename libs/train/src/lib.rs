@@ -1,0 +1,13 @@
+//! Learning for the `mlp-s` and `mlp-d` estimators (SPEC §8): the dataset of windows over
+//! Burckhardt curves, training with candle on the CPU, and the learning report.
+//!
+//! Only the `slipstream train` command links this crate; the estimator loads the weights it
+//! writes with its own kernel and never links the ML framework.
+
+pub mod dataset;
+mod report;
+mod trainer;
+
+pub use dataset::{Dataset, DatasetConfig, Split, Windows};
+pub use report::{evaluate, Card, LearningRow};
+pub use trainer::{framework_forward, train, EpochReport, TrainConfig, TrainError, Trained};

@@ -1,0 +1,68 @@
+//! The learning report (paper Table 3) and the model card written beside the weights.
+
+use crate::dataset::{Dataset, DatasetConfig, Windows};
+use crate::trainer::TrainConfig;
+use serde::Serialize;
+use slipstream_estimator::learned::{McDropout, Mlp};
+
+/// RMSE of one network on every set.
+#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
+pub struct LearningRow {
+    pub network: String,
+    pub train: f64,
+    pub validation: f64,
+    pub test: f64,
+    pub dry: f64,
+    pub wet: f64,
+    pub snow: f64,
+}
+
+/// `card.json`: how the shipped models were made and how well they learned.
+#[derive(Debug, Clone, Serialize)]
+pub struct Card {
+    pub dataset: DatasetConfig,
+    pub split: crate::dataset::Split,
+    pub training: Vec<TrainConfig>,
+    pub seed: u64,
+    pub epochs: usize,
+    pub best_epochs: Vec<usize>,
+    pub training_seconds: f64,
+    /// How `mlp-d` is scored: the mean of this many MC-dropout passes, with this seed.
+    pub mc_passes: usize,
+    pub mc_seed: u64,
+    pub learning: Vec<LearningRow>,
+    /// RMSE of predicting the mean training target, for scale.
+    pub baseline_test_rmse: f64,
+}
+
+fn rmse(windows: &Windows, mut predict: impl FnMut(&[f32]) -> f64) -> f64 {
+    let sq: f64 = (0..windows.len())
+        .map(|i| {
+            (predict(windows.input(i)).clamp(0.001, 1.0) - f64::from(windows.targets[i])).powi(2)
+        })
+        .sum();
+    (sq / windows.len() as f64).sqrt()
+}
+
+/// Scores a network with the real-time kernel: the deterministic pass, or with `mc` the mean of
+/// its MC-dropout passes (outputs clipped to [0.001, 1] as online).
+pub fn evaluate(
+    name: &str,
+    net: &mut Mlp,
+    mut mc: Option<&mut McDropout>,
+    dataset: &Dataset,
+) -> LearningRow {
+    let mut score = |w: &Windows| match mc.as_deref_mut() {
+        Some(mc) => rmse(w, |x| mc.run(net, x).mean),
+        None => rmse(w, |x| f64::from(net.forward(x))),
+    };
+    LearningRow {
+        network: name.to_owned(),
+        train: score(&dataset.train),
+        validation: score(&dataset.validation),
+        test: score(&dataset.test),
+        dry: score(&dataset.dry),
+        wet: score(&dataset.wet),
+        snow: score(&dataset.snow),
+    }
+}

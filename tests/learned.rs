@@ -1,0 +1,172 @@
+//! The shipped learned estimators: their card, and what they do on braking runs.
+
+use slipstream_estimator::learned::{self, McDropout, ModelError, ModelSource, NetworkKind};
+use slipstream_estimator::{BuildError, EstimatorConfig};
+use slipstream_plant::Vehicle;
+use slipstream_scenarios::builtin;
+use slipstream_schemas::{Measurement, VariantCode};
+use slipstream_sim::{run_with, RunConfig};
+use slipstream_train::{evaluate, DatasetConfig};
+
+fn card() -> serde_json::Value {
+    let text =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/models/card.json")).unwrap();
+    serde_json::from_str(&text).unwrap()
+}
+
+#[test]
+fn shipped_models_reproduce_the_card_on_a_regenerated_test_set() {
+    let card = card();
+    let seed = card["seed"].as_u64().unwrap();
+    let dataset = DatasetConfig {
+        seed,
+        ..DatasetConfig::default()
+    }
+    .generate();
+    assert_eq!(serde_json::to_value(&dataset.split).unwrap(), card["split"]);
+    let mut standard = learned::load(NetworkKind::Standard, &ModelSource::Shipped).unwrap();
+    let mut dropout = learned::load(NetworkKind::Dropout, &ModelSource::Shipped).unwrap();
+    let passes = card["mc_passes"].as_u64().unwrap() as usize;
+    let mut mc = McDropout::new(&dropout, passes, card["mc_seed"].as_u64().unwrap()).unwrap();
+    let rows = [
+        evaluate("mlp-s", &mut standard, None, &dataset),
+        evaluate("mlp-d", &mut dropout, Some(&mut mc), &dataset),
+    ];
+    for (row, recorded) in rows.iter().zip(card["learning"].as_array().unwrap()) {
+        assert_eq!(recorded["network"], row.network.as_str());
+        for (set, value) in [
+            ("test", row.test),
+            ("dry", row.dry),
+            ("wet", row.wet),
+            ("snow", row.snow),
+        ] {
+            let expected = recorded[set].as_f64().unwrap();
+            assert!(
+                (value - expected).abs() < 1e-9,
+                "{} {set}: {value} vs card {expected}",
+                row.network
+            );
+        }
+        // Far better than predicting the mean λ*.
+        assert!(
+            row.test < 0.5 * card["baseline_test_rmse"].as_f64().unwrap(),
+            "{row:?}"
+        );
+    }
+}
+
+#[test]
+fn bad_model_files_name_the_file_and_the_tensor() {
+    let dir = std::env::temp_dir().join(format!("slipstream-models-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("mlp-s.safetensors");
+    let source = ModelSource::Dir(dir.clone());
+
+    let err = learned::load(NetworkKind::Standard, &source).unwrap_err();
+    assert!(matches!(err, ModelError::Read { .. }), "{err}");
+    assert!(err.to_string().contains("mlp-s.safetensors"), "{err}");
+
+    std::fs::write(
+        &path,
+        &learned::SHIPPED_MLP_S[..learned::SHIPPED_MLP_S.len() / 2],
+    )
+    .unwrap();
+    let err = learned::load(NetworkKind::Standard, &source).unwrap_err();
+    assert!(
+        matches!(err, ModelError::Format { .. }) && err.to_string().contains("truncated"),
+        "{err}"
+    );
+
+    // A file whose fc2.weight has the wrong shape, and one without fc3.bias.
+    let tensors = safetensors::SafeTensors::deserialize(learned::SHIPPED_MLP_S).unwrap();
+    let rewrite = |skip: &str, reshape: Option<(&str, Vec<usize>)>| {
+        let views: Vec<(String, safetensors::tensor::TensorView)> = tensors
+            .tensors()
+            .into_iter()
+            .filter(|(name, _)| name != skip)
+            .map(|(name, view)| {
+                let shape = match &reshape {
+                    Some((n, shape)) if *n == name => shape.clone(),
+                    _ => view.shape().to_vec(),
+                };
+                let v =
+                    safetensors::tensor::TensorView::new(view.dtype(), shape, view.data()).unwrap();
+                (name, v)
+            })
+            .collect();
+        safetensors::serialize(views, None).unwrap()
+    };
+    std::fs::write(&path, rewrite("", Some(("fc2.weight", vec![125, 500])))).unwrap();
+    let err = learned::load(NetworkKind::Standard, &source)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("fc2.weight")
+            && err.contains("[125, 500]")
+            && err.contains(path.to_str().unwrap()),
+        "{err}"
+    );
+    std::fs::write(&path, rewrite("fc3.bias", None)).unwrap();
+    let err = learned::load(NetworkKind::Standard, &source)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("no tensor `fc3.bias`"), "{err}");
+
+    // Through the estimator builder, as the CLI sees it.
+    let mut config = EstimatorConfig::for_variant(VariantCode::MlpS);
+    config.learned.models = source;
+    assert!(matches!(
+        config.build(Vehicle::REFERENCE),
+        Err(BuildError::Model(_))
+    ));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// A recorded-style sequence: the measurements of a closed-loop run with the true λ* as set
+/// point on D → W → S, fed afterwards to each estimator as replay would.
+#[test]
+fn kalman_smooths_the_mc_dropout_estimate() {
+    let config = RunConfig::new(
+        builtin("dws").unwrap(),
+        EstimatorConfig::for_variant(VariantCode::Gt),
+    );
+    let mut stream: Vec<(Measurement, f64)> = Vec::new();
+    run_with(&config, |r| {
+        stream.push((r.measurement, r.truth.optimal_slip))
+    })
+    .unwrap();
+    let rmse = |variant| {
+        let mut estimator = EstimatorConfig::for_variant(variant)
+            .build(Vehicle::REFERENCE)
+            .unwrap();
+        let sq: f64 = stream
+            .iter()
+            .map(|(m, truth)| (estimator.step(m, f64::NAN).optimal_slip - truth).powi(2))
+            .sum();
+        (sq / stream.len() as f64).sqrt()
+    };
+    let (mlp_d, kal) = (rmse(VariantCode::MlpD), rmse(VariantCode::Kal));
+    assert!(kal < mlp_d, "kal {kal} vs mlp-d {mlp_d}");
+}
+
+#[test]
+fn learned_variants_run_closed_loop_deterministically() {
+    for variant in [VariantCode::MlpS, VariantCode::MlpD, VariantCode::Kal] {
+        let config = RunConfig::new(
+            builtin("wdw").unwrap(),
+            EstimatorConfig::for_variant(variant),
+        );
+        let mut sigmas = Vec::new();
+        let a = run_with(&config, |r| sigmas.push(r.estimate.sigma)).unwrap();
+        let b = slipstream_sim::run(&config).unwrap();
+        assert_eq!(a, b);
+        assert!(a.stopped, "{variant}: {a:?}");
+        match variant {
+            VariantCode::MlpS => assert!(sigmas.iter().all(|s| s.is_nan())),
+            _ => assert!(
+                sigmas.iter().skip(10).all(|s| s.is_finite() && *s >= 0.0),
+                "{variant}"
+            ),
+        }
+    }
+}
