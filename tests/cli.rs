@@ -131,7 +131,7 @@ fn train_writes_models_and_card_that_sim_can_use() {
         dir.to_str().unwrap(),
     ]);
     assert!(out.status.success(), "{}", stderr(&out));
-    let report = String::from_utf8(out.stdout).unwrap();
+    let report = String::from_utf8(out.stdout.clone()).unwrap();
     assert!(
         report.contains("mlp-s") && report.contains("mlp-d") && report.contains("validation"),
         "{report}"
