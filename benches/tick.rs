@@ -48,7 +48,7 @@ fn whole_ticks() {
         "{:<8} {:<5} {:>8} {:>10} {:>10} {:>10} {:>12}",
         "variant", "scen", "ticks", "mean ns", "p50 ns", "p99 ns", "run ms"
     );
-    for variant in [VariantCode::Gt, VariantCode::Fixed, VariantCode::Rls] {
+    for &variant in VariantCode::ALL {
         for scenario in ["dws", "s"] {
             let config = RunConfig::new(
                 builtin(scenario).unwrap(),

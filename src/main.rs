@@ -57,6 +57,10 @@ struct SimArgs {
     /// the models shipped in models/ by default.
     #[arg(long, value_name = "DIR")]
     models: Option<std::path::PathBuf>,
+    /// Feed the learned variants their window sorted by slip (highest first), the layout of
+    /// the training windows, instead of newest first.
+    #[arg(long)]
+    sort_window: bool,
     /// Controller gains profile (`tuned` or `authors`).
     #[arg(long, default_value = ControllerProfile::DEFAULT.name)]
     controller: String,
@@ -99,6 +103,9 @@ fn variant(name: &str) -> Result<VariantCode> {
 fn sim(args: SimArgs) -> Result<()> {
     let scenario = slipstream_scenarios::load(&args.scenario)?;
     let mut estimator = EstimatorConfig::for_variant(variant(&args.estimator)?);
+    if args.sort_window {
+        estimator.learned.window_order = slipstream_estimator::learned::WindowOrder::SlipDescending;
+    }
     if let Some(dir) = &args.models {
         estimator.learned.models = slipstream_estimator::learned::ModelSource::Dir(dir.clone());
     }

@@ -204,7 +204,7 @@ pub fn dense_mc_dropout(net: &Mlp, x: &[f32], passes: usize, seed: u64) -> McEst
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::learned::INPUT;
 

@@ -21,6 +21,16 @@ pub use network::{Mlp, HIDDEN, INPUT};
 use crate::variants::{EstimatorInput, OptimalSlipEstimator, RawEstimate};
 use slipstream_schemas::VariantCode;
 
+/// How the window is laid out for the network.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum WindowOrder {
+    /// Newest first, as the authors feed it.
+    Time,
+    /// Highest slip first, the order of the training windows whatever the slip did: when the
+    /// slip falls, a time-ordered window is the mirror image of anything seen in training.
+    SlipDescending,
+}
+
 /// Settings of the learned variants.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LearnedConfig {
@@ -28,6 +38,8 @@ pub struct LearnedConfig {
     pub taps: usize,
     /// The delay line takes a pair every this many ticks.
     pub sample_every_ticks: u64,
+    /// Layout of the window fed to the network.
+    pub window_order: WindowOrder,
     /// Stochastic passes of `mlp-d` and `kal`.
     pub passes: usize,
     /// Seed of the dropout masks.
@@ -44,6 +56,7 @@ impl Default for LearnedConfig {
         Self {
             taps: 50,
             sample_every_ticks: 5,
+            window_order: WindowOrder::Time,
             passes: 100,
             seed: 1,
             tau_inverse: None,
@@ -69,6 +82,7 @@ pub struct Learned {
     net: Mlp,
     delay: DelayLine,
     window: Vec<f32>,
+    pairs: Vec<(f32, f32)>,
     head: Head,
     last: RawEstimate,
 }
@@ -95,6 +109,7 @@ impl Learned {
             variant,
             delay: DelayLine::new(config.taps, config.sample_every_ticks),
             window: vec![0.0; INPUT],
+            pairs: vec![(0.0, 0.0); config.taps],
             config,
             net,
             head,
@@ -110,6 +125,15 @@ impl Learned {
     fn evaluate(&mut self) -> RawEstimate {
         let (lo, hi) = OUTPUT_RANGE;
         self.window.copy_from_slice(self.delay.window());
+        if self.config.window_order == WindowOrder::SlipDescending {
+            for (pair, window) in self.pairs.iter_mut().zip(self.window.chunks_exact(2)) {
+                *pair = (window[0], window[1]);
+            }
+            self.pairs.sort_unstable_by(|a, b| b.0.total_cmp(&a.0));
+            for (window, pair) in self.window.chunks_exact_mut(2).zip(&self.pairs) {
+                (window[0], window[1]) = *pair;
+            }
+        }
         match &mut self.head {
             Head::Standard => {
                 let y = f64::from(self.net.forward(&self.window));
@@ -174,5 +198,71 @@ impl OptimalSlipEstimator for Learned {
                 *kalman = SlipKalman::new(self.config.kalman);
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn feed(order: WindowOrder, slips: impl Iterator<Item = f32>) -> f64 {
+        let (mut net, _) = dropout::tests::random_net(3);
+        net.b3 = 0.5; // keep the output inside the clipping range
+        let config = LearnedConfig {
+            window_order: order,
+            ..LearnedConfig::default()
+        };
+        let mut estimator = Learned::new(VariantCode::MlpS, net, config).unwrap();
+        let mut last = RawEstimate::INVALID;
+        for (k, slip) in slips.enumerate() {
+            let input = EstimatorInput {
+                tick: 5 * k as u64,
+                t_ns: 0,
+                slip: f64::from(slip),
+                friction: f64::from(slip) * 3.0,
+                valid: true,
+                true_optimal_slip: f64::NAN,
+            };
+            last = estimator.estimate(&input);
+        }
+        last.optimal_slip
+    }
+
+    #[test]
+    fn sorted_windows_do_not_care_whether_the_slip_rose_or_fell() {
+        let rising = || (0..50).map(|k| 0.1 + 0.002 * k as f32);
+        let falling = || (0..50).rev().map(|k| 0.1 + 0.002 * k as f32);
+        let by_slip = (
+            feed(WindowOrder::SlipDescending, rising()),
+            feed(WindowOrder::SlipDescending, falling()),
+        );
+        assert!((by_slip.0 - by_slip.1).abs() < 1e-6, "{by_slip:?}");
+        let by_time = (
+            feed(WindowOrder::Time, rising()),
+            feed(WindowOrder::Time, falling()),
+        );
+        assert!((by_time.0 - by_time.1).abs() > 1e-4, "{by_time:?}");
+        // Rising slip, newest first, is already highest first.
+        assert!((by_time.0 - by_slip.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn the_estimate_holds_between_delay_line_samples() {
+        let (net, _) = dropout::tests::random_net(4);
+        let mut estimator = Learned::new(VariantCode::MlpD, net, LearnedConfig::default()).unwrap();
+        let input = |tick| EstimatorInput {
+            tick,
+            t_ns: 0,
+            slip: 0.1,
+            friction: 0.5,
+            valid: true,
+            true_optimal_slip: f64::NAN,
+        };
+        let first = estimator.estimate(&input(0));
+        for tick in 1..5 {
+            assert_eq!(estimator.estimate(&input(tick)), first);
+        }
+        assert_ne!(estimator.estimate(&input(5)), first);
+        assert!(first.sigma.is_finite() && first.valid);
     }
 }
