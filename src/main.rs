@@ -27,6 +27,8 @@ struct Cli {
 enum Command {
     /// Run one scenario in-process (plant, estimator and controller in one thread).
     Sim(SimArgs),
+    /// Run one scenario on the multi-process stack (plant, estimator, controller processes).
+    Run(RunArgs),
     /// List the scenario suite.
     Scenarios,
     /// Train mlp-s and mlp-d on the dataset of SPEC §8 and write their weights and card.
@@ -85,6 +87,7 @@ fn main() -> ExitCode {
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Sim(args) => sim(args),
+        Command::Run(args) => run_stack(args),
         Command::Scenarios => scenarios(),
         Command::Train(args) => train::train(args),
     }
@@ -98,6 +101,41 @@ fn variant(name: &str) -> Result<VariantCode> {
         .filter(|v| EstimatorConfig::available().contains(v))
         .ok_or_else(|| anyhow::anyhow!("unknown estimator `{name}`; valid: {available}"))?;
     Ok(variant)
+}
+
+#[derive(clap::Args)]
+struct RunArgs {
+    #[command(flatten)]
+    spec: slipstream_services::RunSpec,
+    /// lockstep: the plant waits for each command (deterministic, as fast as it goes);
+    /// realtime: 1 kHz on the wall clock with a deadline per tick.
+    #[arg(long, value_enum, default_value = "lockstep")]
+    mode: slipstream_services::Mode,
+    /// Print one JSON object instead of the readable summary.
+    #[arg(long)]
+    json: bool,
+    /// Also write every tick (truth, estimate, command) to this CSV file.
+    #[arg(long, value_name = "FILE.csv")]
+    trace: Option<std::path::PathBuf>,
+}
+
+fn run_stack(args: RunArgs) -> Result<()> {
+    let options = slipstream_services::LaunchOptions {
+        mode: args.mode,
+        trace: args.trace.clone(),
+    };
+    let summary = slipstream_services::launch(&args.spec, &options)?;
+    if args.json {
+        return emit(&(serde_json::to_string(&summary)? + "\n"));
+    }
+    let config = args.spec.run_config()?;
+    let mut text = summary_text(&config, &summary.run);
+    let l = summary.loop_latency_us;
+    text += &format!(
+        "stack        {} mode, loop latency p50 {:.1} µs, p99 {:.1} µs, max {:.1} µs, {} deadline misses\n",
+        summary.mode, l.p50, l.p99, l.max, summary.deadline_misses
+    );
+    emit(&text)
 }
 
 fn sim(args: SimArgs) -> Result<()> {

@@ -1,0 +1,5 @@
+//! The estimator process of the slipstream stack.
+
+fn main() -> std::process::ExitCode {
+    slipstream_services::roles::main(slipstream_schemas::Role::Estimator)
+}

@@ -1,0 +1,186 @@
+//! The thin IPC layer: iceoryx2 ports of a run's namespace, wake-ups, dead-node cleanup.
+
+use anyhow::{anyhow, Result};
+use iceoryx2::port::listener::{Listener, ListenerWaitError};
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use slipstream_schemas::Sample;
+use std::fmt::Debug;
+use std::time::{Duration, Instant};
+
+/// The iceoryx2 service flavour: inter-process, shared memory.
+pub type Ipc = ipc::Service;
+
+/// Subscribers' queue: deep enough that no process ever waits on a slow reader in normal
+/// operation; when one does fall behind, the publisher waits (nothing is dropped).
+pub const BUFFER: usize = 256;
+
+/// Who a wake-up event is for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Wake {
+    Plant,
+    Estimator,
+    Controller,
+    /// The launcher's observer, which assembles the summary.
+    Observer,
+}
+
+impl Wake {
+    fn name(self) -> &'static str {
+        match self {
+            Self::Plant => "plant",
+            Self::Estimator => "estimator",
+            Self::Controller => "controller",
+            Self::Observer => "observer",
+        }
+    }
+}
+
+/// One process's view of a run: its node and the run's namespace.
+pub struct Stack {
+    node: Node<Ipc>,
+    namespace: String,
+}
+
+impl Stack {
+    /// A node named after the process's role in the run `namespace`.
+    pub fn new(namespace: &str, role: &str) -> Result<Self> {
+        let name = NodeName::new(role).map_err(|e| anyhow!("node name `{role}`: {e:?}"))?;
+        let node = NodeBuilder::new()
+            .name(&name)
+            .create::<Ipc>()
+            .map_err(|e| anyhow!("cannot create the iceoryx2 node of `{role}`: {e:?}"))?;
+        Ok(Self {
+            node,
+            namespace: namespace.to_owned(),
+        })
+    }
+
+    fn service_name(&self, topic: &str) -> Result<ServiceName> {
+        let name = format!("slipstream/{}{topic}", self.namespace);
+        ServiceName::new(&name).map_err(|e| anyhow!("service name `{name}`: {e:?}"))
+    }
+
+    fn topic<T: Sample + ZeroCopySend + Debug>(
+        &self,
+    ) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, T, ()>> {
+        self.node
+            .service_builder(&self.service_name(T::TOPIC)?)
+            .publish_subscribe::<T>()
+            .max_publishers(4)
+            .max_subscribers(8)
+            .subscriber_max_buffer_size(BUFFER)
+            .history_size(0)
+            .enable_safe_overflow(false)
+            .open_or_create()
+            .map_err(|e| anyhow!("cannot open the service of {}: {e:?}", T::TOPIC))
+    }
+
+    /// A publisher that waits for a full subscriber rather than dropping a sample.
+    pub fn publisher<T: Sample + ZeroCopySend + Debug>(&self) -> Result<Publisher<Ipc, T, ()>> {
+        self.topic::<T>()?
+            .publisher_builder()
+            .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
+            .create()
+            .map_err(|e| anyhow!("cannot create a publisher on {}: {e:?}", T::TOPIC))
+    }
+
+    pub fn subscriber<T: Sample + ZeroCopySend + Debug>(&self) -> Result<Subscriber<Ipc, T, ()>> {
+        self.topic::<T>()?
+            .subscriber_builder()
+            .buffer_size(BUFFER)
+            .create()
+            .map_err(|e| anyhow!("cannot create a subscriber on {}: {e:?}", T::TOPIC))
+    }
+
+    /// Publishers and subscribers currently connected to a topic.
+    pub fn peers<T: Sample + ZeroCopySend + Debug>(&self) -> Result<(usize, usize)> {
+        let topic = self.topic::<T>()?;
+        let dynamic = topic.dynamic_config();
+        Ok((
+            dynamic.number_of_publishers(),
+            dynamic.number_of_subscribers(),
+        ))
+    }
+
+    fn event(
+        &self,
+        wake: Wake,
+    ) -> Result<iceoryx2::service::port_factory::event::PortFactory<Ipc>> {
+        self.node
+            .service_builder(&self.service_name(&format!("/wake/{}", wake.name()))?)
+            .event()
+            .max_notifiers(8)
+            .max_listeners(2)
+            .open_or_create()
+            .map_err(|e| anyhow!("cannot open the wake-up event of {}: {e:?}", wake.name()))
+    }
+
+    pub fn notifier(&self, wake: Wake) -> Result<Notifier<Ipc>> {
+        self.event(wake)?
+            .notifier_builder()
+            .create()
+            .map_err(|e| anyhow!("cannot create a notifier: {e:?}"))
+    }
+
+    pub fn listener(&self, wake: Wake) -> Result<Listener<Ipc>> {
+        self.event(wake)?
+            .listener_builder()
+            .create()
+            .map_err(|e| anyhow!("cannot create a listener: {e:?}"))
+    }
+
+    /// Listeners waiting on a wake-up event.
+    pub fn listeners(&self, wake: Wake) -> Result<usize> {
+        Ok(self.event(wake)?.dynamic_config().number_of_listeners())
+    }
+
+    /// Whether SIGINT or SIGTERM arrived (iceoryx2 catches them for a clean exit).
+    pub fn termination_requested(&self) -> bool {
+        self.node.wait(Duration::ZERO).is_err()
+    }
+}
+
+/// Spins on the listener for up to `spin` (cheap when the peer answers within microseconds),
+/// then blocks up to `timeout`. Returns whether a wake-up arrived; a signal ends the wait
+/// without one (the caller then checks [`Stack::termination_requested`]).
+pub fn wait(listener: &Listener<Ipc>, spin: Duration, timeout: Duration) -> Result<bool> {
+    let woken = |r: Result<u64, ListenerWaitError>| match r {
+        Ok(n) => Ok(n > 0),
+        Err(ListenerWaitError::InterruptSignal) => Ok(false),
+        Err(e) => Err(anyhow!("waiting for a wake-up: {e}")),
+    };
+    let start = Instant::now();
+    loop {
+        if woken(listener.try_wait(|_| {}))? {
+            return Ok(true);
+        }
+        if start.elapsed() >= spin {
+            break;
+        }
+        std::hint::spin_loop();
+    }
+    woken(listener.timed_wait(|_| {}, timeout))
+}
+
+/// Keeps iceoryx2 to errors on stderr (it warns that it runs without a config file).
+pub fn quiet() {
+    set_log_level(iceoryx2::prelude::LogLevel::Error);
+}
+
+/// Removes what processes killed earlier left in shared memory; returns (cleaned, failed).
+pub fn cleanup_dead_nodes() -> (u64, u64) {
+    let mut cleaned = (0, 0);
+    let _ = Node::<Ipc>::list(Config::global_config(), |state| {
+        if let NodeState::Dead(view) = state {
+            match view.try_remove_stale_resources() {
+                Ok(_) => cleaned.0 += 1,
+                Err(_) => cleaned.1 += 1,
+            }
+        }
+        CallbackProgression::Continue
+    });
+    cleaned
+}

@@ -1,0 +1,310 @@
+//! The three service processes: thin loops around the algorithm libraries.
+
+use crate::ipc::{self, Stack, Wake};
+use crate::spec::{Mode, ServiceArgs};
+use anyhow::{bail, Context, Result};
+use slipstream_controller::{ControllerEvent, SlipController};
+use slipstream_plant::{Plant, PlantStatus, TICK_NS};
+use slipstream_schemas::{Command, Estimate, Log, LogLevel, Measurement, Role, Timing, Truth};
+use std::collections::VecDeque;
+use std::time::{Duration, Instant};
+
+/// Spin this long on a wake-up before blocking: a peer on the other core answers within a
+/// few microseconds, while a blocking wake-up costs tens.
+const SPIN: Duration = Duration::from_micros(20);
+/// Block this long before checking for a termination request.
+const IDLE: Duration = Duration::from_millis(50);
+/// Peers must have connected within this.
+const STARTUP: Duration = Duration::from_secs(20);
+/// In realtime mode, command k must arrive this long after tick k started.
+const DEADLINE: Duration = Duration::from_micros(900);
+/// In realtime mode, the controller waits this long for estimate k before using what it has.
+const ESTIMATE_BUDGET: Duration = Duration::from_micros(600);
+
+/// Makes the process end with its launcher, whatever kills it.
+pub fn die_with_parent() {
+    // SAFETY: prctl with PR_SET_PDEATHSIG only sets a flag of this process.
+    unsafe {
+        libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+    }
+}
+
+fn log(
+    stack_pub: &iceoryx2::port::publisher::Publisher<ipc::Ipc, Log, ()>,
+    tick: u64,
+    level: LogLevel,
+    role: Role,
+    text: &str,
+) {
+    let _ = stack_pub.send_copy(Log::new(tick, tick * TICK_NS, level, role, text));
+}
+
+/// The plant: publishes measurement and truth, waits for the command, integrates.
+pub fn plant(args: &ServiceArgs) -> Result<()> {
+    let config = args.config()?;
+    let stack = Stack::new(&args.namespace, "plant")?;
+    let wake_me = stack.listener(Wake::Plant)?;
+    let commands = stack.subscriber::<Command>()?;
+    let truths = stack.publisher::<Truth>()?;
+    let measurements = stack.publisher::<Measurement>()?;
+    let timings = stack.publisher::<Timing>()?;
+    let logs = stack.publisher::<Log>()?;
+    let wake_estimator = stack.notifier(Wake::Estimator)?;
+    let wake_controller = stack.notifier(Wake::Controller)?;
+    let wake_observer = stack.notifier(Wake::Observer)?;
+    let mut plant = Plant::new(config.scenario.plant_config(config.seed()))?;
+
+    // Start only when every peer listens: a sample nobody reads yet would be lost.
+    let started = Instant::now();
+    loop {
+        let ready = stack.peers::<Measurement>()?.1 >= 3
+            && stack.peers::<Truth>()?.1 >= 2
+            && stack.peers::<Command>()?.0 >= 1
+            && stack.peers::<Estimate>()?.0 >= 1
+            && stack.listeners(Wake::Estimator)? >= 1
+            && stack.listeners(Wake::Controller)? >= 1
+            && stack.listeners(Wake::Observer)? >= 1;
+        if ready {
+            break;
+        }
+        if started.elapsed() > STARTUP || stack.termination_requested() {
+            bail!("the estimator, controller and observer did not connect within {STARTUP:?}");
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+
+    let realtime = args.mode == Mode::Realtime;
+    let epoch = Instant::now();
+    let mut torque_nm = 0.0;
+    let mut misses = 0u64;
+    loop {
+        let tick = plant.observe();
+        let k = tick.truth.tick;
+        let tick_start = epoch + Duration::from_nanos(k * TICK_NS);
+        truths.send_copy(tick.truth).context("publishing truth")?;
+        measurements
+            .send_copy(tick.measurement)
+            .context("publishing the measurement")?;
+        let sent = Instant::now();
+        wake_estimator.notify().context("waking the estimator")?;
+        if realtime {
+            wake_controller.notify().context("waking the controller")?;
+        }
+
+        let mut command = None;
+        'wait: loop {
+            while let Some(sample) = commands.receive().context("receiving commands")? {
+                if sample.tick == k {
+                    command = Some(*sample.payload());
+                    break 'wait;
+                }
+            }
+            if realtime {
+                let now = Instant::now();
+                let deadline = tick_start + DEADLINE;
+                if now >= deadline {
+                    break;
+                }
+                ipc::wait(&wake_me, Duration::ZERO, deadline - now)?;
+            } else if !ipc::wait(&wake_me, SPIN, IDLE)? && stack.termination_requested() {
+                return Ok(());
+            }
+        }
+        let latency = sent.elapsed();
+        let missed = command.is_none();
+        match command {
+            Some(c) => torque_nm = c.torque_nm,
+            None => {
+                misses += 1;
+                log(
+                    &logs,
+                    k,
+                    LogLevel::Warn,
+                    Role::Plant,
+                    &format!("tick {k}: command missed its deadline; holding {torque_nm:.1} N·m"),
+                );
+            }
+        }
+        let timing = Timing {
+            tick: k,
+            t_ns: k * TICK_NS,
+            loop_latency_ns: latency.as_nanos() as u64,
+            deadline_misses: misses,
+            deadline_missed: u32::from(missed),
+            realtime: u32::from(realtime),
+        };
+        timings.send_copy(timing).context("publishing timing")?;
+        wake_observer.notify().context("waking the observer")?;
+
+        let status = plant.advance(torque_nm);
+        if status != PlantStatus::Running {
+            // The state after the last tick, for the stop distance and time.
+            let last = plant.observe();
+            truths.send_copy(last.truth).context("publishing truth")?;
+            wake_observer.notify().context("waking the observer")?;
+            let how = if status == PlantStatus::Stopped {
+                "stopped"
+            } else {
+                "reached the time limit"
+            };
+            log(
+                &logs,
+                last.truth.tick,
+                LogLevel::Info,
+                Role::Plant,
+                &format!("run {how} after {} ticks", last.truth.tick),
+            );
+            return Ok(());
+        }
+        if realtime {
+            let next = epoch + Duration::from_nanos((k + 1) * TICK_NS);
+            let now = Instant::now();
+            if next > now {
+                std::thread::sleep(next - now);
+            }
+        }
+        if k % 256 == 0 && stack.termination_requested() {
+            return Ok(());
+        }
+    }
+}
+
+/// The estimator: measurement k in, estimate k out.
+pub fn estimator(args: &ServiceArgs) -> Result<()> {
+    let config = args.config()?;
+    let stack = Stack::new(&args.namespace, "estimator")?;
+    let wake_me = stack.listener(Wake::Estimator)?;
+    let truths = stack.subscriber::<Truth>()?;
+    let measurements = stack.subscriber::<Measurement>()?;
+    let estimates = stack.publisher::<Estimate>()?;
+    let wake_controller = stack.notifier(Wake::Controller)?;
+    let mut estimator = config.estimator.build(config.scenario.vehicle)?;
+    let mut truth = VecDeque::<Truth>::new();
+    loop {
+        while let Some(m) = measurements.receive().context("receiving measurements")? {
+            let m = *m.payload();
+            // Truth k is published before measurement k; only `gt` uses it.
+            while let Some(t) = truths.receive().context("receiving truth")? {
+                truth.push_back(*t.payload());
+            }
+            while truth.front().is_some_and(|t| t.tick < m.tick) {
+                truth.pop_front();
+            }
+            let optimal = truth
+                .front()
+                .filter(|t| t.tick == m.tick)
+                .map_or(f64::NAN, |t| t.optimal_slip);
+            let started = Instant::now();
+            let mut estimate = estimator.step(&m, optimal);
+            estimate.compute_ns = started.elapsed().as_nanos() as u64;
+            estimates
+                .send_copy(estimate)
+                .context("publishing the estimate")?;
+            wake_controller.notify().context("waking the controller")?;
+        }
+        if !ipc::wait(&wake_me, SPIN, IDLE)? && stack.termination_requested() {
+            return Ok(());
+        }
+    }
+}
+
+/// The controller: measurement k and estimate k in, command k out.
+pub fn controller(args: &ServiceArgs) -> Result<()> {
+    let config = args.config()?;
+    let stack = Stack::new(&args.namespace, "controller")?;
+    let wake_me = stack.listener(Wake::Controller)?;
+    let measurements = stack.subscriber::<Measurement>()?;
+    let estimates = stack.subscriber::<Estimate>()?;
+    let commands = stack.publisher::<Command>()?;
+    let logs = stack.publisher::<Log>()?;
+    let wake_plant = stack.notifier(Wake::Plant)?;
+    let wake_observer = stack.notifier(Wake::Observer)?;
+    let mut controller = SlipController::new(config.controller_config())?;
+    let realtime = args.mode == Mode::Realtime;
+    let mut latest: Option<Estimate> = None;
+    let mut pending: VecDeque<(Measurement, Instant)> = VecDeque::new();
+    loop {
+        while let Some(e) = estimates.receive().context("receiving estimates")? {
+            latest = Some(*e.payload());
+        }
+        while let Some(m) = measurements.receive().context("receiving measurements")? {
+            pending.push_back((*m.payload(), Instant::now()));
+        }
+        let mut wait_until = None;
+        while let Some(&(m, arrived)) = pending.front() {
+            let fresh = latest.is_some_and(|e| e.tick >= m.tick);
+            if !fresh {
+                if !realtime {
+                    break; // lockstep: estimate k will come
+                }
+                let give_up = arrived + ESTIMATE_BUDGET;
+                if Instant::now() < give_up {
+                    wait_until = Some(give_up);
+                    break;
+                }
+            }
+            pending.pop_front();
+            let output = controller.step(&m, latest.as_ref());
+            commands
+                .send_copy(output.command)
+                .context("publishing the command")?;
+            wake_plant.notify().context("waking the plant")?;
+            wake_observer.notify().context("waking the observer")?;
+            if let Some(event) = output.event {
+                let text = match event {
+                    ControllerEvent::FallbackEntered(reason) => format!(
+                        "tick {}: falling back to the conservative set point ({reason:?})",
+                        m.tick
+                    ),
+                    ControllerEvent::FallbackLeft => {
+                        format!("tick {}: tracking the estimate again", m.tick)
+                    }
+                };
+                let level = if matches!(event, ControllerEvent::FallbackLeft) {
+                    LogLevel::Info
+                } else {
+                    LogLevel::Warn
+                };
+                log(&logs, m.tick, level, Role::Controller, &text);
+                if realtime || !matches!(event, ControllerEvent::FallbackLeft) {
+                    eprintln!("slipstream-controller: {text}");
+                }
+            }
+        }
+        let timeout = wait_until.map_or(IDLE, |t| t.saturating_duration_since(Instant::now()));
+        if !ipc::wait(
+            &wake_me,
+            if wait_until.is_some() {
+                Duration::ZERO
+            } else {
+                SPIN
+            },
+            timeout,
+        )? && wait_until.is_none()
+            && stack.termination_requested()
+        {
+            return Ok(());
+        }
+    }
+}
+
+/// Entry point of a service binary.
+pub fn main(role: Role) -> std::process::ExitCode {
+    use clap::Parser;
+    die_with_parent();
+    ipc::quiet();
+    let args = crate::spec::ServiceArgs::parse();
+    let result = match role {
+        Role::Plant => plant(&args),
+        Role::Estimator => estimator(&args),
+        Role::Controller => controller(&args),
+        other => Err(anyhow::anyhow!("`{other}` is not a service of the stack")),
+    };
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("slipstream-{role}: error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
