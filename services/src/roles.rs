@@ -39,6 +39,31 @@ fn log(
     let _ = stack_pub.send_copy(Log::new(tick, tick * TICK_NS, level, role, text));
 }
 
+/// In realtime mode: SCHED_FIFO and locked memory where the machine allows them, so that a
+/// wake-up is not queued behind ordinary work and no page fault lands on the 1 kHz path.
+/// Says on stderr when it cannot, and runs on without.
+fn realtime_scheduling(role: &str) {
+    // SAFETY: plain system calls on this process with valid arguments.
+    let (sched, lock) = unsafe {
+        let param = libc::sched_param { sched_priority: 50 };
+        (
+            libc::sched_setscheduler(0, libc::SCHED_FIFO, &param),
+            libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE),
+        )
+    };
+    if sched != 0 || lock != 0 {
+        eprintln!(
+            "slipstream-{role}: running without {} ({}); expect more deadline misses",
+            if sched != 0 {
+                "real-time priority"
+            } else {
+                "locked memory"
+            },
+            std::io::Error::last_os_error()
+        );
+    }
+}
+
 /// The plant: publishes measurement and truth, waits for the command, integrates.
 pub fn plant(args: &ServiceArgs) -> Result<()> {
     let config = args.config()?;
@@ -74,6 +99,9 @@ pub fn plant(args: &ServiceArgs) -> Result<()> {
     }
 
     let realtime = args.mode == Mode::Realtime;
+    if realtime {
+        realtime_scheduling("plant");
+    }
     let epoch = Instant::now();
     let mut torque_nm = 0.0;
     let mut misses = 0u64;
@@ -179,6 +207,9 @@ pub fn estimator(args: &ServiceArgs) -> Result<()> {
     let estimates = stack.publisher::<Estimate>()?;
     let wake_controller = stack.notifier(Wake::Controller)?;
     let mut estimator = config.estimator.build(config.scenario.vehicle)?;
+    if args.mode == Mode::Realtime {
+        realtime_scheduling("estimator");
+    }
     let mut truth = VecDeque::<Truth>::new();
     loop {
         while let Some(m) = measurements.receive().context("receiving measurements")? {
@@ -221,6 +252,9 @@ pub fn controller(args: &ServiceArgs) -> Result<()> {
     let wake_observer = stack.notifier(Wake::Observer)?;
     let mut controller = SlipController::new(config.controller_config())?;
     let realtime = args.mode == Mode::Realtime;
+    if realtime {
+        realtime_scheduling("controller");
+    }
     let mut latest: Option<Estimate> = None;
     let mut pending: VecDeque<(Measurement, Instant)> = VecDeque::new();
     loop {

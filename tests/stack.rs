@@ -1,0 +1,416 @@
+//! The multi-process stack: equal to the in-process loop, isolated, and clean under faults.
+//!
+//! The tests share the machine's iceoryx2 directories and count processes, so they run one at
+//! a time.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+static SERIAL: Mutex<()> = Mutex::new(());
+
+fn slipstream() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_slipstream"))
+}
+
+fn temp(name: &str) -> PathBuf {
+    std::env::temp_dir().join(format!("slipstream-stack-{}-{name}", std::process::id()))
+}
+
+fn json(out: &Output) -> serde_json::Value {
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+/// Files iceoryx2 keeps per node and service (the global management segment stays).
+fn iceoryx_files() -> usize {
+    let count = |dir: &Path| walk(dir);
+    count(Path::new("/tmp/iceoryx2"))
+        + std::fs::read_dir("/dev/shm").map_or(0, |d| {
+            d.filter_map(|e| e.ok())
+                .filter(|e| !e.file_name().to_string_lossy().ends_with("global_mgmt"))
+                .count()
+        })
+}
+
+fn walk(dir: &Path) -> usize {
+    std::fs::read_dir(dir).map_or(0, |entries| {
+        entries
+            .filter_map(|e| e.ok())
+            .map(|e| {
+                if e.path().is_dir() {
+                    walk(&e.path())
+                } else {
+                    1
+                }
+            })
+            .sum()
+    })
+}
+
+/// Live processes as (pid, parent pid, program name as `ps -f` shows it).
+fn processes() -> Vec<(u32, u32, String)> {
+    let mut found = Vec::new();
+    for entry in std::fs::read_dir("/proc").unwrap().filter_map(|e| e.ok()) {
+        let Ok(pid) = entry.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        let (Ok(stat), Ok(cmdline)) = (
+            std::fs::read_to_string(format!("/proc/{pid}/stat")),
+            std::fs::read(format!("/proc/{pid}/cmdline")),
+        ) else {
+            continue;
+        };
+        // pid (comm) state ppid …
+        let Some((_, rest)) = stat.rsplit_once(") ") else {
+            continue;
+        };
+        let mut fields = rest.split_whitespace();
+        let (state, ppid) = (
+            fields.next(),
+            fields.next().and_then(|p| p.parse::<u32>().ok()),
+        );
+        let program = cmdline.split(|b| *b == 0).next().map(|a| {
+            String::from_utf8_lossy(a)
+                .rsplit('/')
+                .next()
+                .unwrap_or("")
+                .to_owned()
+        });
+        if let (Some(state), Some(ppid), Some(program)) = (state, ppid, program) {
+            if state != "Z" {
+                found.push((pid, ppid, program));
+            }
+        }
+    }
+    found
+}
+
+/// Processes whose parent is `pid`, with their program name.
+fn children_of(pid: u32) -> Vec<(u32, String)> {
+    processes()
+        .into_iter()
+        .filter(|(_, ppid, _)| *ppid == pid)
+        .map(|(p, _, n)| (p, n))
+        .collect()
+}
+
+fn service_processes() -> Vec<(u32, String)> {
+    let services = [
+        "slipstream-plant",
+        "slipstream-estimator",
+        "slipstream-controller",
+    ];
+    processes()
+        .into_iter()
+        .filter(|(_, _, n)| services.contains(&n.as_str()))
+        .map(|(p, _, n)| (p, n))
+        .collect()
+}
+
+/// Kills a launcher and its services if a test fails half-way, so the next test starts clean.
+struct Guard(u32);
+
+impl Drop for Guard {
+    fn drop(&mut self) {
+        for (pid, _) in children_of(self.0) {
+            let _ = Command::new("kill")
+                .args(["-9", &pid.to_string()])
+                .stderr(Stdio::null())
+                .status();
+        }
+        let _ = Command::new("kill")
+            .args(["-9", &self.0.to_string()])
+            .stderr(Stdio::null())
+            .status();
+    }
+}
+
+/// Waits until the launcher `child` has its three services.
+fn wait_for_services(child: &Child) -> Vec<(u32, String)> {
+    let until = Instant::now() + Duration::from_secs(20);
+    loop {
+        let kids = children_of(child.id());
+        if kids.len() == 3 {
+            return kids;
+        }
+        assert!(Instant::now() < until, "services did not start: {kids:?}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn wait_with_timeout(mut child: Child, limit: Duration) -> (Output, Duration) {
+    let start = Instant::now();
+    while child.try_wait().unwrap().is_none() {
+        assert!(
+            start.elapsed() < limit,
+            "launcher still running after {limit:?}"
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    (child.wait_with_output().unwrap(), start.elapsed())
+}
+
+#[test]
+fn lockstep_run_equals_sim_bit_for_bit() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    for (scenario, estimator) in [
+        ("dws", "rls"),
+        ("wdw", "rls"),
+        ("dws", "kal"),
+        ("sws", "kal"),
+    ] {
+        let (run_trace, sim_trace) = (
+            temp(&format!("run-{scenario}-{estimator}.csv")),
+            temp(&format!("sim-{scenario}-{estimator}.csv")),
+        );
+        let args = [
+            "--scenario",
+            scenario,
+            "--estimator",
+            estimator,
+            "--json",
+            "--trace",
+        ];
+        let run = json(
+            &slipstream()
+                .arg("run")
+                .args(args)
+                .arg(&run_trace)
+                .output()
+                .unwrap(),
+        );
+        let sim = json(
+            &slipstream()
+                .arg("sim")
+                .args(args)
+                .arg(&sim_trace)
+                .output()
+                .unwrap(),
+        );
+        assert_eq!(run["mode"], "lockstep");
+        for field in [
+            "ticks",
+            "stopped",
+            "wheel_locked",
+            "locked_ticks",
+            "stop_distance_m",
+            "stop_time_s",
+            "rmse",
+            "fallback_ticks",
+            "seed",
+        ] {
+            assert_eq!(run[field], sim[field], "{scenario}/{estimator}: {field}");
+        }
+        let (a, b) = (
+            std::fs::read(&run_trace).unwrap(),
+            std::fs::read(&sim_trace).unwrap(),
+        );
+        assert!(
+            a == b,
+            "{scenario}/{estimator}: the truth and command streams differ"
+        );
+        assert!(a.len() > 100_000);
+        for path in [run_trace, sim_trace] {
+            std::fs::remove_file(path).unwrap();
+        }
+    }
+}
+
+#[test]
+fn simultaneous_runs_do_not_see_each_other() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let args = |s: &'static str| ["run", "--scenario", s, "--estimator", "rls", "--json"];
+    let alone: Vec<_> = ["d", "sds"]
+        .iter()
+        .map(|s| json(&slipstream().args(args(s)).output().unwrap()))
+        .collect();
+    let together: Vec<Child> = ["d", "sds"]
+        .iter()
+        .map(|s| {
+            slipstream()
+                .args(args(s))
+                .stdout(Stdio::piped())
+                .stderr(Stdio::piped())
+                .spawn()
+                .unwrap()
+        })
+        .collect();
+    for (child, alone) in together.into_iter().zip(&alone) {
+        let (out, _) = wait_with_timeout(child, Duration::from_secs(60));
+        let both = json(&out);
+        for field in ["scenario", "ticks", "stop_distance_m", "rmse"] {
+            assert_eq!(both[field], alone[field], "{field}");
+        }
+    }
+}
+
+#[test]
+fn killing_a_service_stops_the_stack_and_the_next_run_is_clean() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let before = iceoryx_files();
+    for victim in [
+        "slipstream-plant",
+        "slipstream-estimator",
+        "slipstream-controller",
+    ] {
+        let launcher = slipstream()
+            .args([
+                "run",
+                "--scenario",
+                "s",
+                "--estimator",
+                "rls",
+                "--mode",
+                "realtime",
+            ])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let _guard = Guard(launcher.id());
+        let services = wait_for_services(&launcher);
+        let names: Vec<_> = services.iter().map(|(_, n)| n.as_str()).collect();
+        for expected in [
+            "slipstream-plant",
+            "slipstream-estimator",
+            "slipstream-controller",
+        ] {
+            assert!(
+                names.contains(&expected),
+                "{names:?}: each service shows under its role's name"
+            );
+        }
+        std::thread::sleep(Duration::from_millis(300));
+        let pid = services.iter().find(|(_, n)| n == victim).unwrap().0;
+        let killed = Instant::now();
+        Command::new("kill")
+            .args(["-9", &pid.to_string()])
+            .status()
+            .unwrap();
+        let (out, _) = wait_with_timeout(launcher, Duration::from_secs(5));
+        let stopped_after = killed.elapsed();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{victim}: {stderr}");
+        assert!(
+            stderr.contains(&format!(
+                "{victim} (pid {pid}) was killed by signal 9 (SIGKILL)"
+            )),
+            "{victim}: {stderr}"
+        );
+        assert!(
+            stopped_after < Duration::from_secs(2),
+            "{victim}: the stack took {stopped_after:?} to stop"
+        );
+        assert!(
+            service_processes().is_empty(),
+            "{victim}: orphans left: {:?}",
+            service_processes()
+        );
+        assert!(
+            iceoryx_files() <= before,
+            "{victim}: shared memory left behind"
+        );
+    }
+    let next = json(
+        &slipstream()
+            .args(["run", "--scenario", "d", "--estimator", "gt", "--json"])
+            .output()
+            .unwrap(),
+    );
+    assert_eq!(next["stopped"], true);
+}
+
+#[test]
+fn sigint_shuts_everything_down_within_a_second() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let before = iceoryx_files();
+    for signal in ["-INT", "-TERM"] {
+        let launcher = slipstream()
+            .args([
+                "run",
+                "--scenario",
+                "s",
+                "--estimator",
+                "kal",
+                "--mode",
+                "realtime",
+            ])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let _guard = Guard(launcher.id());
+        wait_for_services(&launcher);
+        std::thread::sleep(Duration::from_millis(300));
+        let sent = Instant::now();
+        Command::new("kill")
+            .args([signal, &launcher.id().to_string()])
+            .status()
+            .unwrap();
+        let (out, _) = wait_with_timeout(launcher, Duration::from_secs(5));
+        assert!(
+            sent.elapsed() < Duration::from_secs(1),
+            "{signal}: took {:?}",
+            sent.elapsed()
+        );
+        assert!(!out.status.success());
+        assert!(
+            String::from_utf8_lossy(&out.stderr).contains("interrupted"),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        assert!(
+            service_processes().is_empty(),
+            "{signal}: {:?}",
+            service_processes()
+        );
+        assert!(
+            iceoryx_files() <= before,
+            "{signal}: shared memory left behind"
+        );
+    }
+}
+
+#[test]
+fn realtime_run_keeps_simulated_time() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    // Snow takes 35 s to stop; the time limit ends it at 10 s of simulated time.
+    let scenario =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/s.toml"))
+            .unwrap()
+            .replace("time_limit_s = 120.0", "time_limit_s = 10.0");
+    let path = temp("ten-seconds.toml");
+    std::fs::write(&path, scenario).unwrap();
+    let started = Instant::now();
+    let out = slipstream()
+        .args([
+            "run",
+            "--estimator",
+            "kal",
+            "--mode",
+            "realtime",
+            "--json",
+            "--scenario",
+        ])
+        .arg(&path)
+        .output()
+        .unwrap();
+    let wall = started.elapsed();
+    let summary = json(&out);
+    std::fs::remove_file(&path).unwrap();
+    assert_eq!(summary["ticks"], 10_000);
+    assert_eq!(summary["stop_time_s"], 10.0);
+    assert_eq!(summary["stopped"], false);
+    assert_eq!(summary["mode"], "realtime");
+    assert!(
+        wall >= Duration::from_secs(10),
+        "realtime ran faster than the wall clock: {wall:?}"
+    );
+    assert!(summary["loop_latency_us"]["p50"].as_f64().unwrap() > 0.0);
+}
