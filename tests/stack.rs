@@ -414,3 +414,58 @@ fn realtime_run_keeps_simulated_time() {
     );
     assert!(summary["loop_latency_us"]["p50"].as_f64().unwrap() > 0.0);
 }
+
+#[test]
+fn realtime_controller_falls_back_when_the_estimator_stalls() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let launcher = slipstream()
+        .args([
+            "run",
+            "--scenario",
+            "w",
+            "--estimator",
+            "rls",
+            "--mode",
+            "realtime",
+            "--json",
+        ])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let _guard = Guard(launcher.id());
+    let services = wait_for_services(&launcher);
+    std::thread::sleep(Duration::from_millis(1500));
+    let estimator = services
+        .iter()
+        .find(|(_, n)| n == "slipstream-estimator")
+        .unwrap()
+        .0
+        .to_string();
+    Command::new("kill")
+        .args(["-STOP", &estimator])
+        .status()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(200));
+    Command::new("kill")
+        .args(["-CONT", &estimator])
+        .status()
+        .unwrap();
+    let (out, _) = wait_with_timeout(launcher, Duration::from_secs(30));
+    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+    let summary = json(&out);
+    // About 200 ticks without estimates: the controller tracked its fallback set point…
+    let fallback = summary["fallback_ticks"].as_u64().unwrap();
+    assert!(
+        (150..400).contains(&fallback),
+        "{fallback} fallback ticks\n{stderr}"
+    );
+    assert!(
+        stderr.contains("falling back to the conservative set point (Stale"),
+        "{stderr}"
+    );
+    assert!(stderr.contains("tracking the estimate again"), "{stderr}");
+    // …and the run went on to a normal stop.
+    assert_eq!(summary["stopped"], true);
+    assert_eq!(summary["wheel_locked"], false, "{summary}");
+}

@@ -42,6 +42,7 @@ impl Wake {
 pub struct Stack {
     node: Node<Ipc>,
     namespace: String,
+    backpressure: BackpressureStrategy,
 }
 
 impl Stack {
@@ -55,6 +56,7 @@ impl Stack {
         Ok(Self {
             node,
             namespace: namespace.to_owned(),
+            backpressure: BackpressureStrategy::RetryUntilDelivered,
         })
     }
 
@@ -78,11 +80,17 @@ impl Stack {
             .map_err(|e| anyhow!("cannot open the service of {}: {e:?}", T::TOPIC))
     }
 
-    /// A publisher that waits for a full subscriber rather than dropping a sample.
+    /// Makes the publishers created from now on drop a sample for a subscriber whose queue is
+    /// full instead of waiting for it: in realtime mode a stalled peer must not stall the rest.
+    pub fn never_wait_for_subscribers(&mut self) {
+        self.backpressure = BackpressureStrategy::DiscardData;
+    }
+
+    /// A publisher; by default it waits for a full subscriber rather than dropping a sample.
     pub fn publisher<T: Sample + ZeroCopySend + Debug>(&self) -> Result<Publisher<Ipc, T, ()>> {
         self.topic::<T>()?
             .publisher_builder()
-            .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
+            .backpressure_strategy(self.backpressure)
             .create()
             .map_err(|e| anyhow!("cannot create a publisher on {}: {e:?}", T::TOPIC))
     }
@@ -143,26 +151,80 @@ impl Stack {
     }
 }
 
-/// Spins on the listener for up to `spin` (cheap when the peer answers within microseconds),
-/// then blocks up to `timeout`. Returns whether a wake-up arrived; a signal ends the wait
-/// without one (the caller then checks [`Stack::termination_requested`]).
-pub fn wait(listener: &Listener<Ipc>, spin: Duration, timeout: Duration) -> Result<bool> {
-    let woken = |r: Result<u64, ListenerWaitError>| match r {
-        Ok(n) => Ok(n > 0),
-        Err(ListenerWaitError::InterruptSignal) => Ok(false),
-        Err(e) => Err(anyhow!("waiting for a wake-up: {e}")),
-    };
-    let start = Instant::now();
-    loop {
-        if woken(listener.try_wait(|_| {}))? {
-            return Ok(true);
-        }
-        if start.elapsed() >= spin {
-            break;
-        }
-        std::hint::spin_loop();
+/// Sleeps on a [`Listener`] through a [`WaitSet`], whose epoll timeout is exact to the
+/// microsecond; the listener's own timed wait rounds short timeouts up to the kernel tick
+/// (4 ms here), which would blow a 1 ms deadline. The listener stays attached to the wait set
+/// for the waiter's life: `let waitset = ipc::wait_set()?; let waiter = Waiter::new(&listener,
+/// &waitset)?;`.
+pub struct Waiter<'a> {
+    listener: &'a Listener<Ipc>,
+    waitset: &'a WaitSet<Ipc>,
+    _guard: WaitSetGuard<'a, 'a, Ipc>,
+}
+
+/// A wait set for [`Waiter`].
+pub fn wait_set() -> Result<WaitSet<Ipc>> {
+    WaitSetBuilder::new()
+        .create::<Ipc>()
+        .map_err(|e| anyhow!("cannot create a wait set: {e:?}"))
+}
+
+impl<'a> Waiter<'a> {
+    pub fn new(listener: &'a Listener<Ipc>, waitset: &'a WaitSet<Ipc>) -> Result<Self> {
+        let guard = waitset
+            .attach_notification(listener)
+            .map_err(|e| anyhow!("wait set: {e:?}"))?;
+        Ok(Self {
+            listener,
+            waitset,
+            _guard: guard,
+        })
     }
-    woken(listener.timed_wait(|_| {}, timeout))
+
+    /// Spins on the listener for up to `spin` (cheap when the peer answers within
+    /// microseconds), then blocks up to `timeout`. Returns whether a wake-up arrived; a signal
+    /// ends the wait without one (the caller then checks [`Stack::termination_requested`]).
+    pub fn wait(&self, spin: Duration, timeout: Duration) -> Result<bool> {
+        let start = Instant::now();
+        loop {
+            if self.take()? {
+                return Ok(true);
+            }
+            if start.elapsed() >= spin {
+                break;
+            }
+            // Yield rather than burn the core: on two cores the peer we wait for may need it.
+            if YIELD_WHILE_SPINNING.load(std::sync::atomic::Ordering::Relaxed) {
+                std::thread::yield_now();
+            } else {
+                std::hint::spin_loop();
+            }
+        }
+        match self
+            .waitset
+            .wait_and_process_once_with_timeout(|_| CallbackProgression::Stop, timeout)
+        {
+            Ok(_) => self.take(),
+            Err(e) => Err(anyhow!("waiting for a wake-up: {e:?}")),
+        }
+    }
+
+    /// Consumes pending wake-ups; whether there were any.
+    fn take(&self) -> Result<bool> {
+        match self.listener.try_wait(|_| {}) {
+            Ok(n) => Ok(n > 0),
+            Err(ListenerWaitError::InterruptSignal) => Ok(false),
+            Err(e) => Err(anyhow!("waiting for a wake-up: {e}")),
+        }
+    }
+}
+
+static YIELD_WHILE_SPINNING: std::sync::atomic::AtomicBool =
+    std::sync::atomic::AtomicBool::new(true);
+
+/// Whether [`wait`] yields the core while it spins (the default) or spins on it.
+pub fn yield_while_spinning(on: bool) {
+    YIELD_WHILE_SPINNING.store(on, std::sync::atomic::Ordering::Relaxed);
 }
 
 /// Keeps iceoryx2 to errors on stderr (it warns that it runs without a config file).

@@ -41,6 +41,8 @@ pub struct StackSummary {
     pub mode: String,
     pub deadline_misses: u64,
     pub loop_latency_us: Latency,
+    /// Ticks per second of wall time, from the first tick to the last.
+    pub ticks_per_s: f64,
 }
 
 const SERVICES: [Role; 3] = [Role::Plant, Role::Estimator, Role::Controller];
@@ -49,21 +51,21 @@ const WATCH: Duration = Duration::from_millis(5);
 /// How long a service gets to stop after SIGTERM before it is killed.
 const GRACE: Duration = Duration::from_millis(800);
 
-/// Where the service binaries are: beside the running executable.
+/// Where the service binaries are: beside the running executable (or one folder up, for the
+/// test and bench executables cargo keeps in `deps/`).
 fn service_binary(role: Role) -> Result<PathBuf> {
     let exe = std::env::current_exe().context("cannot locate the running executable")?;
     let dir = exe
         .parent()
         .ok_or_else(|| anyhow!("executable {} has no folder", exe.display()))?;
-    let path = dir.join(format!("slipstream-{role}"));
-    if !path.is_file() {
-        bail!(
-            "cannot find {} beside {}: build the whole workspace with `cargo build --release`",
-            path.display(),
-            exe.display()
-        );
-    }
-    Ok(path)
+    let name = format!("slipstream-{role}");
+    let up = dir
+        .parent()
+        .filter(|_| dir.ends_with("deps"))
+        .map(|d| d.join(&name));
+    [Some(dir.join(&name)), up].into_iter().flatten().find(|p| p.is_file()).ok_or_else(|| {
+        anyhow!("cannot find {name} beside {}: build the whole workspace with `cargo build --release`", exe.display())
+    })
 }
 
 fn describe(status: std::process::ExitStatus) -> String {
@@ -92,6 +94,8 @@ struct Observed {
     final_truth: Option<Truth>,
     latencies_ns: Vec<u64>,
     misses: u64,
+    /// When the first and the last complete tick arrived.
+    span: Option<(Instant, Instant)>,
 }
 
 /// Subscribes to every channel and joins the samples of each tick into a [`TickRecord`].
@@ -103,7 +107,7 @@ fn observe(
 ) -> Result<Observed> {
     let setup = || -> Result<_> {
         let stack = Stack::new(&namespace, "observer")?;
-        let wake = stack.listener(Wake::Observer)?;
+        let listener = stack.listener(Wake::Observer)?;
         let subs = (
             stack.subscriber::<Measurement>()?,
             stack.subscriber::<Truth>()?,
@@ -111,18 +115,21 @@ fn observe(
             stack.subscriber::<Command>()?,
             stack.subscriber::<Timing>()?,
         );
-        Ok((stack, wake, subs))
+        let waitset = ipc::wait_set()?;
+        Ok((stack, listener, waitset, subs))
     };
-    let (_stack, wake, (measurements, truths, estimates, commands, timings)) = match setup() {
-        Ok(parts) => {
-            let _ = ready.send(Ok(()));
-            parts
-        }
-        Err(e) => {
-            let _ = ready.send(Err(anyhow!("{e:#}")));
-            return Err(e);
-        }
-    };
+    let (_stack, listener, waitset, (measurements, truths, estimates, commands, timings)) =
+        match setup() {
+            Ok(parts) => {
+                let _ = ready.send(Ok(()));
+                parts
+            }
+            Err(e) => {
+                let _ = ready.send(Err(anyhow!("{e:#}")));
+                return Err(e);
+            }
+        };
+    let wake = ipc::Waiter::new(&listener, &waitset)?;
     let mut trace = match trace {
         Some(path) => {
             let file = std::fs::File::create(&path)
@@ -144,6 +151,7 @@ fn observe(
         final_truth: None,
         latencies_ns: Vec::new(),
         misses: 0,
+        span: None,
     };
     loop {
         let finishing = done.load(Ordering::Acquire);
@@ -179,6 +187,8 @@ fn observe(
                         event: None,
                     };
                     observed.summary.add(&record);
+                    let now = Instant::now();
+                    observed.span = Some((observed.span.map_or(now, |(first, _)| first), now));
                     if let Some(out) = &mut trace {
                         write_trace_row(out, &record)?;
                     }
@@ -197,7 +207,7 @@ fn observe(
             }
             return Ok(observed);
         }
-        ipc::wait(&wake, Duration::ZERO, Duration::from_millis(20))?;
+        wake.wait(Duration::ZERO, Duration::from_millis(20))?;
     }
 }
 
@@ -338,6 +348,12 @@ pub fn launch(spec: &RunSpec, options: &LaunchOptions) -> Result<StackSummary> {
             final_truth.tick
         );
     }
+    let ticks_per_s = match observed.span {
+        Some((first, last)) if last > first => {
+            (run.ticks.saturating_sub(1)) as f64 / (last - first).as_secs_f64()
+        }
+        _ => 0.0,
+    };
     let mut latencies = observed.latencies_ns;
     latencies.sort_unstable();
     Ok(StackSummary {
@@ -349,5 +365,6 @@ pub fn launch(spec: &RunSpec, options: &LaunchOptions) -> Result<StackSummary> {
             p99: percentile(&latencies, 0.99),
             max: percentile(&latencies, 1.0),
         },
+        ticks_per_s,
     })
 }

@@ -9,9 +9,16 @@ use slipstream_schemas::{Command, Estimate, Log, LogLevel, Measurement, Role, Ti
 use std::collections::VecDeque;
 use std::time::{Duration, Instant};
 
-/// Spin this long on a wake-up before blocking: a peer on the other core answers within a
-/// few microseconds, while a blocking wake-up costs tens.
-const SPIN: Duration = Duration::from_micros(20);
+/// How long to spin (yielding) on a wake-up before blocking. A blocking wake-up costs ~30 µs
+/// a hop; in lockstep a whole tick takes less than 100 µs, so a peer spinning that long is
+/// usually still awake when its next input comes. In realtime the processes run at SCHED_FIFO
+/// and idle most of each millisecond, so they spin briefly and leave the cores to the others.
+fn spin(mode: Mode) -> Duration {
+    match mode {
+        Mode::Lockstep => Duration::from_micros(100),
+        Mode::Realtime => Duration::from_micros(20),
+    }
+}
 /// Block this long before checking for a termination request.
 const IDLE: Duration = Duration::from_millis(50);
 /// Peers must have connected within this.
@@ -19,7 +26,7 @@ const STARTUP: Duration = Duration::from_secs(20);
 /// In realtime mode, command k must arrive this long after tick k started.
 const DEADLINE: Duration = Duration::from_micros(900);
 /// In realtime mode, the controller waits this long for estimate k before using what it has.
-const ESTIMATE_BUDGET: Duration = Duration::from_micros(600);
+const ESTIMATE_BUDGET: Duration = Duration::from_micros(300);
 
 /// Makes the process end with its launcher, whatever kills it.
 pub fn die_with_parent() {
@@ -43,6 +50,8 @@ fn log(
 /// wake-up is not queued behind ordinary work and no page fault lands on the 1 kHz path.
 /// Says on stderr when it cannot, and runs on without.
 fn realtime_scheduling(role: &str) {
+    // At SCHED_FIFO a yield only lets processes of the same priority in; spin plainly.
+    ipc::yield_while_spinning(false);
     // SAFETY: plain system calls on this process with valid arguments.
     let (sched, lock) = unsafe {
         let param = libc::sched_param { sched_priority: 50 };
@@ -64,11 +73,22 @@ fn realtime_scheduling(role: &str) {
     }
 }
 
+/// The process's node; in realtime mode its publishers never wait for a stalled subscriber.
+fn open_stack(args: &ServiceArgs, role: &str) -> Result<Stack> {
+    let mut stack = Stack::new(&args.namespace, role)?;
+    if args.mode == Mode::Realtime {
+        stack.never_wait_for_subscribers();
+    }
+    Ok(stack)
+}
+
 /// The plant: publishes measurement and truth, waits for the command, integrates.
 pub fn plant(args: &ServiceArgs) -> Result<()> {
     let config = args.config()?;
-    let stack = Stack::new(&args.namespace, "plant")?;
-    let wake_me = stack.listener(Wake::Plant)?;
+    let stack = open_stack(args, "plant")?;
+    let listener = stack.listener(Wake::Plant)?;
+    let waitset = ipc::wait_set()?;
+    let wake_me = ipc::Waiter::new(&listener, &waitset)?;
     let commands = stack.subscriber::<Command>()?;
     let truths = stack.publisher::<Truth>()?;
     let measurements = stack.publisher::<Measurement>()?;
@@ -133,8 +153,8 @@ pub fn plant(args: &ServiceArgs) -> Result<()> {
                 if now >= deadline {
                     break;
                 }
-                ipc::wait(&wake_me, Duration::ZERO, deadline - now)?;
-            } else if !ipc::wait(&wake_me, SPIN, IDLE)? && stack.termination_requested() {
+                wake_me.wait(Duration::ZERO, deadline - now)?;
+            } else if !wake_me.wait(spin(args.mode), IDLE)? && stack.termination_requested() {
                 return Ok(());
             }
         }
@@ -200,13 +220,16 @@ pub fn plant(args: &ServiceArgs) -> Result<()> {
 /// The estimator: measurement k in, estimate k out.
 pub fn estimator(args: &ServiceArgs) -> Result<()> {
     let config = args.config()?;
-    let stack = Stack::new(&args.namespace, "estimator")?;
-    let wake_me = stack.listener(Wake::Estimator)?;
+    // Built before the ports: once connected, the estimator is ready for tick 0.
+    let mut estimator = config.estimator.build(config.scenario.vehicle)?;
+    let stack = open_stack(args, "estimator")?;
+    let listener = stack.listener(Wake::Estimator)?;
+    let waitset = ipc::wait_set()?;
+    let wake_me = ipc::Waiter::new(&listener, &waitset)?;
     let truths = stack.subscriber::<Truth>()?;
     let measurements = stack.subscriber::<Measurement>()?;
     let estimates = stack.publisher::<Estimate>()?;
     let wake_controller = stack.notifier(Wake::Controller)?;
-    let mut estimator = config.estimator.build(config.scenario.vehicle)?;
     if args.mode == Mode::Realtime {
         realtime_scheduling("estimator");
     }
@@ -233,7 +256,7 @@ pub fn estimator(args: &ServiceArgs) -> Result<()> {
                 .context("publishing the estimate")?;
             wake_controller.notify().context("waking the controller")?;
         }
-        if !ipc::wait(&wake_me, SPIN, IDLE)? && stack.termination_requested() {
+        if !wake_me.wait(spin(args.mode), IDLE)? && stack.termination_requested() {
             return Ok(());
         }
     }
@@ -242,15 +265,17 @@ pub fn estimator(args: &ServiceArgs) -> Result<()> {
 /// The controller: measurement k and estimate k in, command k out.
 pub fn controller(args: &ServiceArgs) -> Result<()> {
     let config = args.config()?;
-    let stack = Stack::new(&args.namespace, "controller")?;
-    let wake_me = stack.listener(Wake::Controller)?;
+    let mut controller = SlipController::new(config.controller_config())?;
+    let stack = open_stack(args, "controller")?;
+    let listener = stack.listener(Wake::Controller)?;
+    let waitset = ipc::wait_set()?;
+    let wake_me = ipc::Waiter::new(&listener, &waitset)?;
     let measurements = stack.subscriber::<Measurement>()?;
     let estimates = stack.subscriber::<Estimate>()?;
     let commands = stack.publisher::<Command>()?;
     let logs = stack.publisher::<Log>()?;
     let wake_plant = stack.notifier(Wake::Plant)?;
     let wake_observer = stack.notifier(Wake::Observer)?;
-    let mut controller = SlipController::new(config.controller_config())?;
     let realtime = args.mode == Mode::Realtime;
     if realtime {
         realtime_scheduling("controller");
@@ -271,8 +296,11 @@ pub fn controller(args: &ServiceArgs) -> Result<()> {
                 if !realtime {
                     break; // lockstep: estimate k will come
                 }
+                // Wait for estimate k only while the estimator keeps up: once it has missed a
+                // tick, waiting again would only push the command towards the plant's deadline.
+                let keeping_up = latest.is_some_and(|e| e.tick + 1 >= m.tick);
                 let give_up = arrived + ESTIMATE_BUDGET;
-                if Instant::now() < give_up {
+                if keeping_up && Instant::now() < give_up {
                     wait_until = Some(give_up);
                     break;
                 }
@@ -300,18 +328,15 @@ pub fn controller(args: &ServiceArgs) -> Result<()> {
                     LogLevel::Warn
                 };
                 log(&logs, m.tick, level, Role::Controller, &text);
-                if realtime || !matches!(event, ControllerEvent::FallbackLeft) {
-                    eprintln!("slipstream-controller: {text}");
-                }
+                eprintln!("slipstream-controller: {text}");
             }
         }
         let timeout = wait_until.map_or(IDLE, |t| t.saturating_duration_since(Instant::now()));
-        if !ipc::wait(
-            &wake_me,
+        if !wake_me.wait(
             if wait_until.is_some() {
                 Duration::ZERO
             } else {
-                SPIN
+                spin(args.mode)
             },
             timeout,
         )? && wait_until.is_none()

@@ -1,0 +1,202 @@
+//! IPC latency (`cargo bench --bench ipc`): raw iceoryx2 between two processes, beside the
+//! stack's own tick latency and lockstep tick rate, in one run.
+//!
+//! Raw: ping-pong of a 16-byte sample between this process and a copy of it; one-way latency
+//! is half the round trip. Three ways to wait for the sample: busy-polling the subscriber
+//! (pub-sub alone), blocking on an event after each send (event wake-up), and the stack's way,
+//! spinning 20 µs on the event before blocking.
+
+use iceoryx2::prelude::*;
+use std::time::{Duration, Instant};
+
+const ROUND_TRIPS: usize = 20_000;
+
+#[derive(Clone, Copy, PartialEq)]
+enum Wait {
+    Poll,
+    Event,
+    SpinThenBlock,
+}
+
+struct End {
+    _node: Node<ipc::Service>,
+    publisher: iceoryx2::port::publisher::Publisher<ipc::Service, [u64; 2], ()>,
+    subscriber: iceoryx2::port::subscriber::Subscriber<ipc::Service, [u64; 2], ()>,
+    notifier: iceoryx2::port::notifier::Notifier<ipc::Service>,
+    listener: iceoryx2::port::listener::Listener<ipc::Service>,
+}
+
+fn end(run: &str, me: &str, peer: &str) -> End {
+    set_log_level(LogLevel::Error);
+    let node = NodeBuilder::new().create::<ipc::Service>().unwrap();
+    let topic = |name: &str| {
+        node.service_builder(&ServiceName::new(&format!("slipstream-bench/{run}/{name}")).unwrap())
+            .publish_subscribe::<[u64; 2]>()
+            .open_or_create()
+            .unwrap()
+    };
+    let event = |name: &str| {
+        node.service_builder(
+            &ServiceName::new(&format!("slipstream-bench/{run}/{name}/wake")).unwrap(),
+        )
+        .event()
+        .open_or_create()
+        .unwrap()
+    };
+    End {
+        publisher: topic(peer).publisher_builder().create().unwrap(),
+        subscriber: topic(me).subscriber_builder().create().unwrap(),
+        notifier: event(peer).notifier_builder().create().unwrap(),
+        listener: event(me).listener_builder().create().unwrap(),
+        _node: node,
+    }
+}
+
+impl End {
+    fn send(&self, value: [u64; 2], wait: Wait) {
+        self.publisher.send_copy(value).unwrap();
+        if wait != Wait::Poll {
+            self.notifier.notify().unwrap();
+        }
+    }
+
+    fn receive(&self, wait: Wait) -> [u64; 2] {
+        let start = Instant::now();
+        loop {
+            if let Some(s) = self.subscriber.receive().unwrap() {
+                return *s.payload();
+            }
+            match wait {
+                Wait::Poll => std::hint::spin_loop(),
+                Wait::Event => {
+                    self.listener.blocking_wait(|_| {}).unwrap();
+                }
+                Wait::SpinThenBlock => {
+                    if start.elapsed() > Duration::from_micros(20) {
+                        self.listener
+                            .timed_wait(|_| {}, Duration::from_millis(100))
+                            .unwrap();
+                    } else {
+                        let _ = self.listener.try_wait(|_| {});
+                        std::hint::spin_loop();
+                    }
+                }
+            }
+        }
+    }
+}
+
+fn wait_mode(name: &str) -> Wait {
+    match name {
+        "poll" => Wait::Poll,
+        "event" => Wait::Event,
+        _ => Wait::SpinThenBlock,
+    }
+}
+
+fn pong(run: &str, wait: Wait) {
+    let end = end(run, "pong", "ping");
+    loop {
+        let v = end.receive(wait);
+        end.send(v, wait);
+        if v[0] == u64::MAX {
+            return;
+        }
+    }
+}
+
+fn ping(mode: &str) -> (u64, u64) {
+    let run = format!("{}-{mode}", std::process::id());
+    let wait = wait_mode(mode);
+    let exe = std::env::current_exe().unwrap();
+    let mut child = std::process::Command::new(exe)
+        .env("SLIPSTREAM_BENCH_PONG", format!("{run} {mode}"))
+        .spawn()
+        .unwrap();
+    let end = end(&run, "ping", "pong");
+    // Handshake: offer 0 until the peer, once connected, echoes it.
+    'connected: loop {
+        end.send([0, 0], wait);
+        let until = Instant::now() + Duration::from_millis(5);
+        while Instant::now() < until {
+            if end.subscriber.receive().unwrap().is_some() {
+                break 'connected;
+            }
+        }
+    }
+    std::thread::sleep(Duration::from_millis(20));
+    while end.subscriber.receive().unwrap().is_some() {}
+    let mut one_way = Vec::with_capacity(ROUND_TRIPS);
+    for i in 0..ROUND_TRIPS as u64 {
+        let t = Instant::now();
+        end.send([i + 1, 0], wait);
+        while end.receive(wait)[0] != i + 1 {}
+        one_way.push(t.elapsed().as_nanos() as u64 / 2);
+    }
+    end.send([u64::MAX, 0], wait);
+    child.wait().unwrap();
+    one_way.sort_unstable();
+    (
+        one_way[one_way.len() / 2],
+        one_way[one_way.len() * 99 / 100],
+    )
+}
+
+fn main() {
+    if let Ok(role) = std::env::var("SLIPSTREAM_BENCH_PONG") {
+        let (run, mode) = role.split_once(' ').unwrap();
+        pong(run, wait_mode(mode));
+        return;
+    }
+    if !std::env::args().any(|a| a == "--bench") {
+        return;
+    }
+    println!(
+        "raw iceoryx2, two processes, 16-byte sample, {ROUND_TRIPS} round trips: one-way latency"
+    );
+    println!("{:<44} {:>10} {:>10}", "", "p50 µs", "p99 µs");
+    for (mode, label) in [
+        ("poll", "pub-sub, busy-polling subscriber"),
+        ("event", "pub-sub + event, blocking wait"),
+        ("spin", "pub-sub + event, spin 20 µs then block"),
+    ] {
+        let (p50, p99) = ping(mode);
+        println!(
+            "{:<44} {:>10.2} {:>10.2}",
+            label,
+            p50 as f64 / 1000.0,
+            p99 as f64 / 1000.0
+        );
+    }
+
+    println!("\nthe stack, lockstep, scenario s (35 s simulated):");
+    println!(
+        "{:<8} {:>8} {:>10} {:>12} {:>12} {:>14}",
+        "variant", "ticks", "ticks/s", "tick p50 µs", "tick p99 µs", "hop p50 ≈ µs"
+    );
+    for estimator in ["rls", "kal"] {
+        let spec = slipstream_services::RunSpec {
+            scenario: "s".into(),
+            estimator: estimator.into(),
+            loop_mode: None,
+            seed: None,
+            controller: "tuned".into(),
+            models: None,
+            sort_window: false,
+        };
+        let options = slipstream_services::LaunchOptions {
+            mode: slipstream_services::Mode::Lockstep,
+            trace: None,
+        };
+        let s = slipstream_services::launch(&spec, &options).unwrap();
+        println!(
+            "{:<8} {:>8} {:>10.0} {:>12.1} {:>12.1} {:>14.1}",
+            estimator,
+            s.run.ticks,
+            s.ticks_per_s,
+            s.loop_latency_us.p50,
+            s.loop_latency_us.p99,
+            s.loop_latency_us.p50 / 3.0
+        );
+    }
+}
