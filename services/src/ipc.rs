@@ -162,9 +162,12 @@ pub struct Waiter<'a> {
     _guard: WaitSetGuard<'a, 'a, Ipc>,
 }
 
-/// A wait set for [`Waiter`].
+/// A wait set for [`Waiter`]. It leaves SIGINT and SIGTERM to the node: a wait set that
+/// handled them would consume the termination flag that [`Stack::termination_requested`]
+/// reads. A signal still ends its wait (the call is interrupted).
 pub fn wait_set() -> Result<WaitSet<Ipc>> {
     WaitSetBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<Ipc>()
         .map_err(|e| anyhow!("cannot create a wait set: {e:?}"))
 }
