@@ -298,7 +298,7 @@ pub fn controller(args: &ServiceArgs) -> Result<()> {
                 }
                 // Wait for estimate k only while the estimator keeps up: once it has missed a
                 // tick, waiting again would only push the command towards the plant's deadline.
-                let keeping_up = latest.is_some_and(|e| e.tick + 1 >= m.tick);
+                let keeping_up = latest.is_none_or(|e| e.tick + 1 >= m.tick);
                 let give_up = arrived + ESTIMATE_BUDGET;
                 if keeping_up && Instant::now() < give_up {
                     wait_until = Some(give_up);
