@@ -117,12 +117,59 @@ struct RunArgs {
     /// Also write every tick (truth, estimate, command) to this CSV file.
     #[arg(long, value_name = "FILE.csv")]
     trace: Option<std::path::PathBuf>,
+    /// Record every channel to this MCAP file (default: a new file under runs/).
+    #[arg(long, value_name = "FILE.mcap", conflicts_with = "no_record")]
+    out: Option<std::path::PathBuf>,
+    /// Run without the recorder.
+    #[arg(long)]
+    no_record: bool,
+}
+
+/// `runs/SCENARIO-VARIANT-YYYYMMDDTHHMMSSZ.mcap`, from the UTC time now.
+fn default_recording(spec: &slipstream_services::RunSpec) -> std::path::PathBuf {
+    let secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs());
+    let (days, rem) = ((secs / 86_400) as i64, secs % 86_400);
+    // Civil date from days since 1970-01-01 (Howard Hinnant's algorithm).
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let day = doy - (153 * mp + 2) / 5 + 1;
+    let month = if mp < 10 { mp + 3 } else { mp - 9 };
+    let year = yoe + era * 400 + i64::from(month <= 2);
+    let stem = std::path::Path::new(&spec.scenario)
+        .file_stem()
+        .map_or_else(
+            || spec.scenario.clone(),
+            |s| s.to_string_lossy().into_owned(),
+        );
+    std::path::PathBuf::from("runs").join(format!(
+        "{stem}-{}-{year:04}{month:02}{day:02}T{:02}{:02}{:02}Z.mcap",
+        spec.estimator,
+        rem / 3600,
+        rem % 3600 / 60,
+        rem % 60
+    ))
 }
 
 fn run_stack(args: RunArgs) -> Result<()> {
+    let record = if args.no_record {
+        None
+    } else {
+        Some(
+            args.out
+                .clone()
+                .unwrap_or_else(|| default_recording(&args.spec)),
+        )
+    };
     let options = slipstream_services::LaunchOptions {
         mode: args.mode,
         trace: args.trace.clone(),
+        record,
     };
     let summary = slipstream_services::launch(&args.spec, &options)?;
     if args.json {
@@ -135,6 +182,21 @@ fn run_stack(args: RunArgs) -> Result<()> {
         "stack        {} mode, loop latency p50 {:.1} µs, p99 {:.1} µs, max {:.1} µs, {} deadline misses\n",
         summary.mode, l.p50, l.p99, l.max, summary.deadline_misses
     );
+    if let (Some(path), Some(recorded)) = (&summary.recording, &summary.recorded) {
+        let total: u64 = recorded.values().sum();
+        let complete = summary
+            .published
+            .iter()
+            .all(|(t, n)| recorded.get(t) == Some(n));
+        text += &format!(
+            "recording    {path}: {total} messages, {}\n",
+            if complete {
+                "every published sample recorded"
+            } else {
+                "INCOMPLETE (see the warnings above)"
+            }
+        );
+    }
     emit(&text)
 }
 

@@ -6,9 +6,10 @@ use crate::spec::{Mode, RunSpec};
 use anyhow::{anyhow, bail, Context, Result};
 use serde::Serialize;
 use slipstream_plant::PlantStatus;
-use slipstream_schemas::{Command, Estimate, Measurement, Role, Timing, Truth};
+use slipstream_schemas::Sample;
+use slipstream_schemas::{Command, Estimate, Log, Measurement, Role, Timing, Truth};
 use slipstream_sim::{write_trace_row, RunSummary, SummaryBuilder, TickRecord, TRACE_HEADER};
-use std::collections::VecDeque;
+use std::collections::{BTreeMap, VecDeque};
 use std::io::Write;
 use std::os::unix::process::ExitStatusExt;
 use std::path::PathBuf;
@@ -23,6 +24,8 @@ pub struct LaunchOptions {
     pub mode: Mode,
     /// Write every tick to this CSV file, as `sim --trace` does.
     pub trace: Option<PathBuf>,
+    /// Record every channel to this MCAP file.
+    pub record: Option<PathBuf>,
 }
 
 /// Loop-latency percentiles [µs].
@@ -43,6 +46,14 @@ pub struct StackSummary {
     pub loop_latency_us: Latency,
     /// Ticks per second of wall time, from the first tick to the last.
     pub ticks_per_s: f64,
+    /// The MCAP file written, if any.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub recording: Option<String>,
+    /// Samples published per topic.
+    pub published: BTreeMap<String, u64>,
+    /// Messages recorded per topic.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub recorded: Option<BTreeMap<String, u64>>,
 }
 
 const SERVICES: [Role; 3] = [Role::Plant, Role::Estimator, Role::Controller];
@@ -96,6 +107,8 @@ struct Observed {
     misses: u64,
     /// When the first and the last complete tick arrived.
     span: Option<(Instant, Instant)>,
+    /// Samples seen per topic, in `TOPICS` order: what was published.
+    seen: [u64; 6],
 }
 
 /// Subscribes to every channel and joins the samples of each tick into a [`TickRecord`].
@@ -114,11 +127,12 @@ fn observe(
             stack.subscriber::<Estimate>()?,
             stack.subscriber::<Command>()?,
             stack.subscriber::<Timing>()?,
+            stack.subscriber::<Log>()?,
         );
         let waitset = ipc::wait_set()?;
         Ok((stack, listener, waitset, subs))
     };
-    let (_stack, listener, waitset, (measurements, truths, estimates, commands, timings)) =
+    let (_stack, listener, waitset, (measurements, truths, estimates, commands, timings, logs)) =
         match setup() {
             Ok(parts) => {
                 let _ = ready.send(Ok(()));
@@ -152,22 +166,32 @@ fn observe(
         latencies_ns: Vec::new(),
         misses: 0,
         span: None,
+        seen: [0; 6],
     };
     loop {
         let finishing = done.load(Ordering::Acquire);
+        let seen = &mut observed.seen;
         while let Some(s) = measurements.receive()? {
             m.push_back(*s.payload());
+            seen[0] += 1;
         }
         while let Some(s) = truths.receive()? {
             t.push_back(*s.payload());
+            seen[1] += 1;
         }
         while let Some(s) = estimates.receive()? {
             e.push_back(*s.payload());
+            seen[2] += 1;
         }
         while let Some(s) = commands.receive()? {
             c.push_back(*s.payload());
+            seen[3] += 1;
+        }
+        while logs.receive()?.is_some() {
+            seen[5] += 1;
         }
         while let Some(s) = timings.receive()? {
+            seen[4] += 1;
             observed.latencies_ns.push(s.loop_latency_ns);
             observed.misses = observed.misses.max(s.deadline_misses);
         }
@@ -257,12 +281,22 @@ pub fn launch(spec: &RunSpec, options: &LaunchOptions) -> Result<StackSummary> {
         .iter()
         .map(|r| service_binary(*r))
         .collect::<Result<_>>()?;
+    let recorder_binary = options
+        .record
+        .as_ref()
+        .map(|_| service_binary(Role::Recorder))
+        .transpose()?;
     ipc::cleanup_dead_nodes();
 
-    let nanos = std::time::SystemTime::now()
+    let start = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_nanos());
-    let namespace = format!("run-{}-{:x}", std::process::id(), nanos & 0xffff_ffff_ffff);
+        .unwrap_or_default();
+    let start_epoch_ns = start.as_nanos() as u64;
+    let namespace = format!(
+        "run-{}-{:x}",
+        std::process::id(),
+        start_epoch_ns & 0xffff_ffff_ffff
+    );
     let supervisor = Stack::new(&namespace, "launcher")?;
 
     let done = Arc::new(AtomicBool::new(false));
@@ -275,11 +309,47 @@ pub fn launch(spec: &RunSpec, options: &LaunchOptions) -> Result<StackSummary> {
     };
     ready_rx.recv().context("observer thread")??;
 
+    let observers = if options.record.is_some() { 2 } else { 1 };
     let mut children: Vec<(Role, Child)> = Vec::new();
+    let mut manifest_file = None;
+    if let (Some(out), Some(binary)) = (&options.record, &recorder_binary) {
+        if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir)
+                .with_context(|| format!("cannot create {}", dir.display()))?;
+        }
+        let path = std::env::temp_dir().join(format!("slipstream-{namespace}.manifest.json"));
+        let manifest = crate::manifest::manifest(spec, &config, options.mode, start_epoch_ns);
+        std::fs::write(&path, serde_json::to_string(&manifest)?)
+            .with_context(|| format!("cannot write {}", path.display()))?;
+        let child = Process::new(binary)
+            .args([
+                "--namespace",
+                &namespace,
+                "--start-epoch-ns",
+                &start_epoch_ns.to_string(),
+            ])
+            .arg("--out")
+            .arg(out)
+            .arg("--manifest")
+            .arg(&path)
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .spawn()
+            .with_context(|| format!("cannot start {}", binary.display()))?;
+        children.push((Role::Recorder, child));
+        manifest_file = Some(path);
+    }
     for (role, binary) in SERVICES.iter().zip(&binaries) {
         let spawned = Process::new(binary)
             .args(spec.to_args())
-            .args(["--namespace", &namespace, "--mode", options.mode.name()])
+            .args([
+                "--namespace",
+                &namespace,
+                "--mode",
+                options.mode.name(),
+                "--observers",
+                &observers.to_string(),
+            ])
             .stdin(Stdio::null())
             .spawn()
             .with_context(|| format!("cannot start {}", binary.display()));
@@ -315,7 +385,16 @@ pub fn launch(spec: &RunSpec, options: &LaunchOptions) -> Result<StackSummary> {
             }
         }
     };
+    // The services first, then the recorder, which drains what they published and finishes.
+    let recorder = children
+        .iter()
+        .position(|(r, _)| *r == Role::Recorder)
+        .map(|i| children.remove(i));
     stop_all(&mut children);
+    let recorded = recorder.map(finish_recording);
+    if let Some(path) = manifest_file {
+        let _ = std::fs::remove_file(path);
+    }
     done.store(true, Ordering::Release);
     let observed = observer
         .join()
@@ -331,6 +410,7 @@ pub fn launch(spec: &RunSpec, options: &LaunchOptions) -> Result<StackSummary> {
         }
     })?;
     let observed = observed?;
+    let recorded = recorded.transpose()?;
 
     let final_truth = observed
         .final_truth
@@ -354,6 +434,21 @@ pub fn launch(spec: &RunSpec, options: &LaunchOptions) -> Result<StackSummary> {
         }
         _ => 0.0,
     };
+    let published: BTreeMap<String, u64> = TOPICS
+        .iter()
+        .map(|t| t.to_string())
+        .zip(observed.seen)
+        .collect();
+    if let Some(recorded) = &recorded {
+        for (topic, n) in &published {
+            let got = recorded.get(topic).copied().unwrap_or(0);
+            if got != *n {
+                eprintln!(
+                    "WARNING: the recording is incomplete: {topic} published {n}, recorded {got}"
+                );
+            }
+        }
+    }
     let mut latencies = observed.latencies_ns;
     latencies.sort_unstable();
     Ok(StackSummary {
@@ -366,5 +461,42 @@ pub fn launch(spec: &RunSpec, options: &LaunchOptions) -> Result<StackSummary> {
             max: percentile(&latencies, 1.0),
         },
         ticks_per_s,
+        recording: options.record.as_ref().map(|p| p.display().to_string()),
+        published,
+        recorded,
     })
+}
+
+/// The topics counted in the summary, in the recorder's order.
+const TOPICS: [&str; 6] = [
+    Measurement::TOPIC,
+    Truth::TOPIC,
+    Estimate::TOPIC,
+    Command::TOPIC,
+    Timing::TOPIC,
+    Log::TOPIC,
+];
+
+/// Asks the recorder to finish (SIGTERM) and reads the counts it prints.
+fn finish_recording((_, mut child): (Role, Child)) -> Result<BTreeMap<String, u64>> {
+    // SAFETY: kill(2) on the pid of a child we have not reaped yet.
+    unsafe {
+        libc::kill(child.id() as i32, libc::SIGTERM);
+    }
+    let until = Instant::now() + Duration::from_secs(20);
+    while child.try_wait()?.is_none() {
+        if Instant::now() >= until {
+            let _ = child.kill();
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let out = child.wait_with_output()?;
+    if !out.status.success() {
+        bail!(
+            "slipstream-recorder {}; the recording may be cut short",
+            describe(out.status)
+        );
+    }
+    serde_json::from_slice(&out.stdout).context("reading the recorder's counts")
 }

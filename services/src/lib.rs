@@ -5,6 +5,7 @@
 
 pub mod ipc;
 pub mod launcher;
+pub mod manifest;
 pub mod roles;
 pub mod spec;
 

@@ -82,6 +82,11 @@ fn open_stack(args: &ServiceArgs, role: &str) -> Result<Stack> {
     Ok(stack)
 }
 
+/// Whether (publishers, subscribers) reach both minimums.
+fn at_least(peers: (usize, usize), min: (usize, usize)) -> bool {
+    peers.0 >= min.0 && peers.1 >= min.1
+}
+
 /// The plant: publishes measurement and truth, waits for the command, integrates.
 pub fn plant(args: &ServiceArgs) -> Result<()> {
     let config = args.config()?;
@@ -102,18 +107,22 @@ pub fn plant(args: &ServiceArgs) -> Result<()> {
     // Start only when every peer listens: a sample nobody reads yet would be lost.
     let started = Instant::now();
     loop {
-        let ready = stack.peers::<Measurement>()?.1 >= 3
-            && stack.peers::<Truth>()?.1 >= 2
-            && stack.peers::<Command>()?.0 >= 1
-            && stack.peers::<Estimate>()?.0 >= 1
+        // Observers (the launcher, the recorder) read every channel.
+        let o = args.observers;
+        let ready = stack.peers::<Measurement>()?.1 >= 2 + o
+            && stack.peers::<Truth>()?.1 >= 1 + o
+            && at_least(stack.peers::<Estimate>()?, (1, 1 + o))
+            && at_least(stack.peers::<Command>()?, (1, 1 + o))
+            && stack.peers::<Timing>()?.1 >= o
+            && stack.peers::<Log>()?.1 >= o
             && stack.listeners(Wake::Estimator)? >= 1
             && stack.listeners(Wake::Controller)? >= 1
-            && stack.listeners(Wake::Observer)? >= 1;
+            && stack.listeners(Wake::Observer)? >= o;
         if ready {
             break;
         }
         if started.elapsed() > STARTUP || stack.termination_requested() {
-            bail!("the estimator, controller and observer did not connect within {STARTUP:?}");
+            bail!("the estimator, controller, observer and recorder did not all connect within {STARTUP:?}");
         }
         std::thread::sleep(Duration::from_millis(1));
     }

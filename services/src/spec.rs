@@ -121,6 +121,9 @@ pub struct ServiceArgs {
     pub namespace: String,
     #[arg(long, value_enum, default_value = "lockstep")]
     pub mode: Mode,
+    /// Processes that read every channel (the launcher's observer, the recorder).
+    #[arg(long, default_value_t = 1)]
+    pub observers: usize,
 }
 
 impl ServiceArgs {

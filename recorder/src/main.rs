@@ -1,0 +1,107 @@
+//! The recorder process: subscribes to every channel of a run and writes them to MCAP.
+//! On SIGTERM it drains what is queued, finishes the file and prints the counts as JSON.
+
+use anyhow::{Context, Result};
+use clap::Parser;
+use slipstream_recorder::{Recorder, TOPICS};
+use slipstream_schemas::{Command, Estimate, Log, Measurement, Timing, Truth};
+use slipstream_services::ipc::{self, Stack, Wake};
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
+
+#[derive(Parser)]
+struct Args {
+    /// Namespace of the run's iceoryx2 services.
+    #[arg(long)]
+    namespace: String,
+    /// The MCAP file to write.
+    #[arg(long)]
+    out: PathBuf,
+    /// JSON object of the run manifest, written as the file's metadata record.
+    #[arg(long)]
+    manifest: PathBuf,
+    /// The run's start, Unix epoch ns (log_time = start + simulated time).
+    #[arg(long)]
+    start_epoch_ns: u64,
+}
+
+fn now_ns() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+}
+
+fn run(args: &Args) -> Result<[u64; 6]> {
+    let text = std::fs::read_to_string(&args.manifest)
+        .with_context(|| format!("cannot read {}", args.manifest.display()))?;
+    let manifest: BTreeMap<String, String> = serde_json::from_str(&text).context("manifest")?;
+    let mut recorder = Recorder::create(&args.out, &manifest, args.start_epoch_ns)?;
+    let stack = Stack::new(&args.namespace, "recorder")?;
+    let listener = stack.listener(Wake::Observer)?;
+    let waitset = ipc::wait_set()?;
+    let wake = ipc::Waiter::new(&listener, &waitset)?;
+    let (m, t, e, c, ti, l) = (
+        stack.subscriber::<Measurement>()?,
+        stack.subscriber::<Truth>()?,
+        stack.subscriber::<Estimate>()?,
+        stack.subscriber::<Command>()?,
+        stack.subscriber::<Timing>()?,
+        stack.subscriber::<Log>()?,
+    );
+    loop {
+        // A termination request is honoured only after a full drain, so nothing queued is lost.
+        let finishing = stack.termination_requested();
+        loop {
+            let mut any = false;
+            while let Some(s) = m.receive()? {
+                recorder.record(s.payload(), s.t_ns, now_ns())?;
+                any = true;
+            }
+            while let Some(s) = t.receive()? {
+                recorder.record(s.payload(), s.t_ns, now_ns())?;
+                any = true;
+            }
+            while let Some(s) = e.receive()? {
+                recorder.record(s.payload(), s.t_ns, now_ns())?;
+                any = true;
+            }
+            while let Some(s) = c.receive()? {
+                recorder.record(s.payload(), s.t_ns, now_ns())?;
+                any = true;
+            }
+            while let Some(s) = ti.receive()? {
+                recorder.record(s.payload(), s.t_ns, now_ns())?;
+                any = true;
+            }
+            while let Some(s) = l.receive()? {
+                recorder.record_log(s.payload(), now_ns())?;
+                any = true;
+            }
+            if !any {
+                break;
+            }
+        }
+        if finishing {
+            return Ok(recorder.finish()?);
+        }
+        wake.wait(Duration::ZERO, Duration::from_millis(20))?;
+    }
+}
+
+fn main() -> std::process::ExitCode {
+    slipstream_services::roles::die_with_parent();
+    ipc::quiet();
+    let args = Args::parse();
+    match run(&args) {
+        Ok(counts) => {
+            let counts: BTreeMap<&str, u64> = TOPICS.iter().copied().zip(counts).collect();
+            println!("{}", serde_json::to_string(&counts).unwrap_or_default());
+            std::process::ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("slipstream-recorder: error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
