@@ -187,6 +187,7 @@ fn main() {
         let options = slipstream_services::LaunchOptions {
             mode: slipstream_services::Mode::Lockstep,
             trace: None,
+            record: None,
         };
         let s = slipstream_services::launch(&spec, &options).unwrap();
         println!(

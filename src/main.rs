@@ -29,6 +29,11 @@ enum Command {
     Sim(SimArgs),
     /// Run one scenario on the multi-process stack (plant, estimator, controller processes).
     Run(RunArgs),
+    /// Show the topics, counts, duration and run manifest of a recording.
+    Inspect {
+        /// The MCAP file.
+        file: std::path::PathBuf,
+    },
     /// List the scenario suite.
     Scenarios,
     /// Train mlp-s and mlp-d on the dataset of SPEC §8 and write their weights and card.
@@ -89,6 +94,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Sim(args) => sim(args),
         Command::Run(args) => run_stack(args),
         Command::Scenarios => scenarios(),
+        Command::Inspect { file } => inspect(&file),
         Command::Train(args) => train::train(args),
     }
 }
@@ -276,6 +282,35 @@ fn summary_text(config: &RunConfig, s: &RunSummary) -> String {
         );
     }
     text
+}
+
+fn inspect(file: &std::path::Path) -> Result<()> {
+    let i = slipstream_recorder::inspect(file)?;
+    let seconds = i.span_ns.1.saturating_sub(i.span_ns.0) as f64 * 1e-9;
+    let mut text = format!(
+        "{}: {} messages in {} chunks, {seconds:.3} s of log time\n",
+        file.display(),
+        i.messages,
+        i.chunks
+    );
+    for (topic, schema, count) in &i.topics {
+        text += &format!("  {topic:<22} {count:>8}  {schema}\n");
+    }
+    match &i.manifest {
+        Some(manifest) => {
+            text += "manifest:\n";
+            for (key, value) in manifest {
+                let value = if value.contains('\n') {
+                    format!("({} lines)", value.lines().count())
+                } else {
+                    value.clone()
+                };
+                text += &format!("  {key:<28} {value}\n");
+            }
+        }
+        None => text += "no run manifest\n",
+    }
+    emit(&text)
 }
 
 fn scenarios() -> Result<()> {

@@ -10,8 +10,13 @@ use std::time::{Duration, Instant};
 
 static SERIAL: Mutex<()> = Mutex::new(());
 
+/// The command, run in a scratch folder so that its recordings (`runs/`) land there.
 fn slipstream() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_slipstream"))
+    let dir = std::env::temp_dir().join(format!("slipstream-stack-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let mut command = Command::new(env!("CARGO_BIN_EXE_slipstream"));
+    command.current_dir(dir);
+    command
 }
 
 fn temp(name: &str) -> PathBuf {
@@ -131,12 +136,12 @@ impl Drop for Guard {
     }
 }
 
-/// Waits until the launcher `child` has its three services.
+/// Waits until the launcher `child` has its three services and the recorder.
 fn wait_for_services(child: &Child) -> Vec<(u32, String)> {
     let until = Instant::now() + Duration::from_secs(20);
     loop {
         let kids = children_of(child.id());
-        if kids.len() == 3 {
+        if kids.len() == 4 {
             return kids;
         }
         assert!(Instant::now() < until, "services did not start: {kids:?}");
@@ -258,6 +263,7 @@ fn killing_a_service_stops_the_stack_and_the_next_run_is_clean() {
         "slipstream-plant",
         "slipstream-estimator",
         "slipstream-controller",
+        "slipstream-recorder",
     ] {
         let launcher = slipstream()
             .args([
@@ -280,6 +286,7 @@ fn killing_a_service_stops_the_stack_and_the_next_run_is_clean() {
             "slipstream-plant",
             "slipstream-estimator",
             "slipstream-controller",
+            "slipstream-recorder",
         ] {
             assert!(
                 names.contains(&expected),

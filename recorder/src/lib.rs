@@ -152,3 +152,156 @@ impl Recorder {
         Ok(self.counts)
     }
 }
+
+/// What `slipstream inspect` shows of a recording.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Inspection {
+    /// (topic, schema name, message count), in channel order.
+    pub topics: Vec<(String, String, u64)>,
+    pub messages: u64,
+    pub chunks: u32,
+    /// First and last log_time [Unix epoch ns].
+    pub span_ns: (u64, u64),
+    /// The run manifest, if the file has one.
+    pub manifest: Option<BTreeMap<String, String>>,
+}
+
+/// Why a file cannot be inspected.
+#[derive(Debug, thiserror::Error)]
+pub enum InspectError {
+    #[error("cannot read {path}: {source}")]
+    Read {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("{path} is not a readable MCAP file: {reason}")]
+    Format { path: String, reason: String },
+    #[error("{path} has no summary section (was the recorder killed?); `slipstream recover` rebuilds it")]
+    NoSummary { path: String },
+}
+
+/// Reads the summary section and the manifest of a recording.
+pub fn inspect(path: &Path) -> Result<Inspection, InspectError> {
+    let name = path.display().to_string();
+    let bytes = std::fs::read(path).map_err(|source| InspectError::Read {
+        path: name.clone(),
+        source,
+    })?;
+    let format = |e: mcap::McapError| InspectError::Format {
+        path: name.clone(),
+        reason: e.to_string(),
+    };
+    let summary = mcap::Summary::read(&bytes)
+        .map_err(format)?
+        .ok_or_else(|| InspectError::NoSummary { path: name.clone() })?;
+    let stats = summary.stats.clone().unwrap_or_default();
+    let mut ids: Vec<_> = summary.channels.keys().copied().collect();
+    ids.sort_unstable();
+    let topics = ids
+        .iter()
+        .map(|id| {
+            let channel = &summary.channels[id];
+            let schema = channel
+                .schema
+                .as_ref()
+                .map_or_else(String::new, |s| s.name.clone());
+            (
+                channel.topic.clone(),
+                schema,
+                stats.channel_message_counts.get(id).copied().unwrap_or(0),
+            )
+        })
+        .collect();
+    let manifest = match summary
+        .metadata_indexes
+        .iter()
+        .find(|m| m.name == "slipstream.run")
+    {
+        Some(index) => Some(
+            mcap::read::metadata(&bytes, index)
+                .map_err(format)?
+                .metadata,
+        ),
+        None => None,
+    };
+    Ok(Inspection {
+        topics,
+        messages: stats.message_count,
+        chunks: stats.chunk_count,
+        span_ns: (stats.message_start_time, stats.message_end_time),
+        manifest,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_recording_reads_back_with_its_counts_and_manifest() {
+        let path =
+            std::env::temp_dir().join(format!("slipstream-recorder-{}.mcap", std::process::id()));
+        let manifest: BTreeMap<String, String> = [("scenario".to_owned(), "d".to_owned())].into();
+        let mut recorder = Recorder::create(&path, &manifest, 1_000_000_000_000).unwrap();
+        for tick in 0..2500u64 {
+            let m = Measurement {
+                tick,
+                t_ns: tick * 1_000_000,
+                speed_mps: 80.0,
+                ..Measurement::default()
+            };
+            recorder.record(&m, m.t_ns, 0).unwrap();
+        }
+        recorder
+            .record_log(
+                &Log::new(
+                    3,
+                    3_000_000,
+                    slipstream_schemas::LogLevel::Info,
+                    slipstream_schemas::Role::Plant,
+                    "hello",
+                ),
+                0,
+            )
+            .unwrap();
+        assert_eq!(recorder.finish().unwrap(), [2500, 0, 0, 0, 0, 1]);
+        let inspection = inspect(&path).unwrap();
+        assert_eq!(inspection.messages, 2501);
+        assert_eq!(
+            inspection.topics[0],
+            (
+                "/plant/measurement".to_owned(),
+                "slipstream/msg/Measurement".to_owned(),
+                2500
+            )
+        );
+        assert_eq!(
+            inspection.span_ns,
+            (1_000_000_000_000, 1_000_000_000_000 + 2_499_000_000)
+        );
+        assert_eq!(inspection.manifest.unwrap()["scenario"], "d");
+
+        // The raw bytes of a message are the sample's.
+        let bytes = std::fs::read(&path).unwrap();
+        let first = mcap::MessageStream::new(&bytes)
+            .unwrap()
+            .next()
+            .unwrap()
+            .unwrap();
+        assert_eq!(Measurement::from_cdr(&first.data).unwrap().speed_mps, 80.0);
+
+        // A file cut short has no summary, and says what to do.
+        std::fs::write(&path, &bytes[..bytes.len() / 2]).unwrap();
+        let err = inspect(&path).unwrap_err().to_string();
+        assert!(
+            err.contains("recover") || err.contains("not a readable MCAP"),
+            "{err}"
+        );
+        std::fs::write(&path, b"not an mcap file at all").unwrap();
+        assert!(matches!(
+            inspect(&path),
+            Err(InspectError::Format { .. }) | Err(InspectError::NoSummary { .. })
+        ));
+        std::fs::remove_file(&path).unwrap();
+    }
+}
