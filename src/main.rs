@@ -34,6 +34,14 @@ enum Command {
         /// The MCAP file.
         file: std::path::PathBuf,
     },
+    /// Rebuild a valid, indexed MCAP file from a damaged one (a recorder killed mid-run).
+    Recover {
+        /// The damaged recording.
+        input: std::path::PathBuf,
+        /// Where to write the recovered file.
+        #[arg(short = 'o', long = "output")]
+        output: std::path::PathBuf,
+    },
     /// List the scenario suite.
     Scenarios,
     /// Train mlp-s and mlp-d on the dataset of SPEC §8 and write their weights and card.
@@ -95,6 +103,19 @@ fn run(cli: Cli) -> Result<()> {
         Command::Run(args) => run_stack(args),
         Command::Scenarios => scenarios(),
         Command::Inspect { file } => inspect(&file),
+        Command::Recover { input, output } => {
+            let r = slipstream_recorder::recover(&input, &output)?;
+            let why = r
+                .stopped_at
+                .map_or_else(String::new, |e| format!(" (reading stopped at: {e})"));
+            emit(&format!(
+                "{}: {} messages and {} metadata records saved to {}{why}\n",
+                input.display(),
+                r.messages,
+                r.metadata,
+                output.display()
+            ))
+        }
         Command::Train(args) => train::train(args),
     }
 }

@@ -305,3 +305,70 @@ mod tests {
         std::fs::remove_file(&path).unwrap();
     }
 }
+
+/// What `slipstream recover` saved.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Recovery {
+    pub messages: u64,
+    pub metadata: usize,
+    /// Why reading stopped before the end, if it did (the cut).
+    pub stopped_at: Option<String>,
+}
+
+/// Rewrites every readable message and metadata record of a damaged recording (a recorder
+/// killed mid-run leaves no summary and perhaps half a chunk) into a valid, indexed file.
+pub fn recover(input: &Path, output: &Path) -> Result<Recovery, InspectError> {
+    let name = input.display().to_string();
+    let bytes = std::fs::read(input).map_err(|source| InspectError::Read {
+        path: name.clone(),
+        source,
+    })?;
+    let format = |e: mcap::McapError| InspectError::Format {
+        path: name.clone(),
+        reason: e.to_string(),
+    };
+    let options = mcap::read::Options::IgnoreEndMagic | mcap::read::Options::ValidateChunkCrcs;
+    let file = File::create(output).map_err(|source| InspectError::Read {
+        path: output.display().to_string(),
+        source,
+    })?;
+    let write_options = WriteOptions::new()
+        .profile("ros2")
+        .compression(Some(Compression::Zstd))
+        .compression_threads(0);
+    let mut writer = write_options.create(BufWriter::new(file)).map_err(format)?;
+
+    let mut metadata = 0;
+    for record in
+        mcap::read::LinearReader::new_with_options(&bytes, options.into()).map_err(format)?
+    {
+        match record {
+            Ok(mcap::records::Record::Metadata(m)) => {
+                writer.write_metadata(&m).map_err(format)?;
+                metadata += 1;
+            }
+            Ok(_) => {}
+            Err(_) => break,
+        }
+    }
+    let mut messages = 0;
+    let mut stopped_at = None;
+    for message in mcap::MessageStream::new_with_options(&bytes, options.into()).map_err(format)? {
+        match message {
+            Ok(message) => {
+                writer.write(&message).map_err(format)?;
+                messages += 1;
+            }
+            Err(e) => {
+                stopped_at = Some(e.to_string());
+                break;
+            }
+        }
+    }
+    writer.finish().map_err(format)?;
+    Ok(Recovery {
+        messages,
+        metadata,
+        stopped_at,
+    })
+}
