@@ -69,6 +69,9 @@ impl Recorder {
             .profile("ros2")
             .library(concat!("slipstream ", env!("CARGO_PKG_VERSION")))
             .compression(Some(Compression::Zstd))
+            // Level 1: the recorder shares two cores with the stack; the samples compress ~3×
+            // at any level.
+            .compression_level(1)
             .compression_threads(0)
             .chunk_size(Some(4 << 20));
         let mut writer = options.create(BufWriter::new(file))?;

@@ -26,6 +26,9 @@ struct Args {
     start_epoch_ns: u64,
 }
 
+/// Pause between drains.
+const BATCH: Duration = Duration::from_millis(2);
+
 fn now_ns() -> u64 {
     SystemTime::now()
         .duration_since(UNIX_EPOCH)
@@ -85,6 +88,10 @@ fn run(args: &Args) -> Result<[u64; 6]> {
         if finishing {
             return Ok(recorder.finish()?);
         }
+        // Batch: the recorder is not on the real-time path, and waking once per tick would
+        // take a core's share from the three processes that are. 2 ms is 60 ticks at full
+        // lockstep speed, well inside the 256-sample queues.
+        std::thread::sleep(BATCH);
         wake.wait(Duration::ZERO, Duration::from_millis(20))?;
     }
 }

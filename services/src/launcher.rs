@@ -231,6 +231,9 @@ fn observe(
             }
             return Ok(observed);
         }
+        // Batch, as the recorder does: the observer is off the real-time path, and a wake-up
+        // per tick would take the services' share of the two cores.
+        std::thread::sleep(Duration::from_millis(2));
         wake.wait(Duration::ZERO, Duration::from_millis(20))?;
     }
 }
