@@ -118,7 +118,11 @@ fn a_recording_cut_anywhere_is_recovered_up_to_the_cut() {
 #[test]
 fn foxglove_layout_plots_fields_that_exist() {
     use slipstream_schemas::{Command, Estimate, Measurement, Sample, Timing, Truth};
-    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/foxglove/slipstream-layout.json")).unwrap();
+    let text = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/foxglove/slipstream-layout.json"
+    ))
+    .unwrap();
     let layout: serde_json::Value = serde_json::from_str(&text).unwrap();
     let schemas = [
         (Measurement::TOPIC, Measurement::ROS2MSG),
@@ -132,24 +136,43 @@ fn foxglove_layout_plots_fields_that_exist() {
         for path in panel["paths"].as_array().into_iter().flatten() {
             let value = path["value"].as_str().unwrap();
             let (topic, field) = value.rsplit_once('.').unwrap();
-            let (_, schema) = schemas.iter().find(|(t, _)| *t == topic).unwrap_or_else(|| panic!("{id}: no topic {topic}"));
-            assert!(schema.lines().any(|l| l.split_whitespace().nth(1) == Some(field)), "{id}: {topic} has no field {field}");
+            let (_, schema) = schemas
+                .iter()
+                .find(|(t, _)| *t == topic)
+                .unwrap_or_else(|| panic!("{id}: no topic {topic}"));
+            assert!(
+                schema
+                    .lines()
+                    .any(|l| l.split_whitespace().nth(1) == Some(field)),
+                "{id}: {topic} has no field {field}"
+            );
             plotted += 1;
         }
     }
     assert!(plotted >= 10);
-    assert_eq!(layout["configById"]["RosOut!log"]["topicToRender"], "/stack/log");
+    assert_eq!(
+        layout["configById"]["RosOut!log"]["topicToRender"],
+        "/stack/log"
+    );
     // Every panel placed in the layout tree is configured.
     fn leaves(node: &serde_json::Value, out: &mut Vec<String>) {
         match node {
             serde_json::Value::String(s) => out.push(s.clone()),
-            other => ["first", "second"].iter().for_each(|k| leaves(&other[*k], out)),
+            other => ["first", "second"]
+                .iter()
+                .for_each(|k| leaves(&other[*k], out)),
         }
     }
     let mut placed = Vec::new();
     leaves(&layout["layout"], &mut placed);
     for id in &placed {
-        assert!(layout["configById"].get(id).is_some(), "{id} placed but not configured");
+        assert!(
+            layout["configById"].get(id).is_some(),
+            "{id} placed but not configured"
+        );
     }
-    assert_eq!(placed.len(), layout["configById"].as_object().unwrap().len());
+    assert_eq!(
+        placed.len(),
+        layout["configById"].as_object().unwrap().len()
+    );
 }

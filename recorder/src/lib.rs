@@ -51,6 +51,7 @@ pub struct Recorder {
     /// The run's start (Unix epoch ns); log_time = start + simulated time.
     start_epoch_ns: u64,
     last_chunk: Instant,
+    since_clock: u32,
     scratch: Vec<u8>,
 }
 
@@ -103,6 +104,7 @@ impl Recorder {
             counts: [0; 6],
             start_epoch_ns,
             last_chunk: Instant::now(),
+            since_clock: 0,
             scratch: Vec::with_capacity(512),
         })
     }
@@ -116,7 +118,12 @@ impl Recorder {
         };
         self.writer.write_to_known_channel(&header, &self.scratch)?;
         self.counts[index] += 1;
-        if self.last_chunk.elapsed() >= CHUNK_PERIOD {
+        self.since_clock += 1;
+        // Reading the clock costs as much as writing a message: look every 64 messages.
+        if self.since_clock >= 64 && {
+            self.since_clock = 0;
+            self.last_chunk.elapsed() >= CHUNK_PERIOD
+        } {
             self.writer.flush()?;
             self.last_chunk = Instant::now();
         }
