@@ -476,3 +476,62 @@ fn realtime_controller_falls_back_when_the_estimator_stalls() {
     assert_eq!(summary["stopped"], true);
     assert_eq!(summary["wheel_locked"], false, "{summary}");
 }
+
+#[test]
+fn a_recorder_that_falls_behind_in_realtime_is_reported_loudly() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let launcher = slipstream()
+        .args([
+            "run",
+            "--scenario",
+            "w",
+            "--estimator",
+            "rls",
+            "--mode",
+            "realtime",
+            "--json",
+            "--out",
+            "behind.mcap",
+        ])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let _guard = Guard(launcher.id());
+    let services = wait_for_services(&launcher);
+    std::thread::sleep(Duration::from_millis(1000));
+    let recorder = services
+        .iter()
+        .find(|(_, n)| n == "slipstream-recorder")
+        .unwrap()
+        .0
+        .to_string();
+    // Stopped for longer than its 256-sample queues last at 1 kHz.
+    Command::new("kill")
+        .args(["-STOP", &recorder])
+        .status()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(600));
+    Command::new("kill")
+        .args(["-CONT", &recorder])
+        .status()
+        .unwrap();
+    let (out, _) = wait_with_timeout(launcher, Duration::from_secs(30));
+    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+    let summary = json(&out);
+    // The plant did not wait for the recorder…
+    assert_eq!(summary["stopped"], true);
+    // …the recording lost samples, and the run says which and how many.
+    let (published, recorded) = (
+        &summary["published"]["/plant/truth"],
+        &summary["recorded"]["/plant/truth"],
+    );
+    assert!(
+        recorded.as_u64().unwrap() < published.as_u64().unwrap(),
+        "{summary}"
+    );
+    assert!(
+        stderr.contains("WARNING: the recording is incomplete: /plant/truth published"),
+        "{stderr}"
+    );
+}
