@@ -347,6 +347,8 @@ fn sigint_shuts_everything_down_within_a_second() {
                 "kal",
                 "--mode",
                 "realtime",
+                "--out",
+                "interrupted.mcap",
             ])
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
@@ -354,7 +356,7 @@ fn sigint_shuts_everything_down_within_a_second() {
             .unwrap();
         let _guard = Guard(launcher.id());
         wait_for_services(&launcher);
-        std::thread::sleep(Duration::from_millis(300));
+        std::thread::sleep(Duration::from_millis(1300));
         let sent = Instant::now();
         Command::new("kill")
             .args([signal, &launcher.id().to_string()])
@@ -381,6 +383,24 @@ fn sigint_shuts_everything_down_within_a_second() {
             iceoryx_files() <= before,
             "{signal}: shared memory left behind"
         );
+        // The recorder finished its file: it has its summary and the first second of the run.
+        let inspect = slipstream()
+            .args(["inspect", "interrupted.mcap"])
+            .output()
+            .unwrap();
+        let text = String::from_utf8_lossy(&inspect.stdout);
+        assert!(
+            inspect.status.success(),
+            "{signal}: {}",
+            String::from_utf8_lossy(&inspect.stderr)
+        );
+        let truths: u64 = text
+            .lines()
+            .find(|l| l.trim_start().starts_with("/plant/truth"))
+            .and_then(|l| l.split_whitespace().nth(1))
+            .and_then(|n| n.parse().ok())
+            .unwrap_or(0);
+        assert!(truths > 500, "{signal}: {text}");
     }
 }
 

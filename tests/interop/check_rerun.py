@@ -44,6 +44,10 @@ def main(rerun, recording, summary_path, workdir):
         results.append((f"{topic}: {n} rows", rows.get(topic) == n, f"rerun has {rows.get(topic)}"))
         results.append((f"{topic}: every field is a column", names in structs, f"fields {names}, rerun structs {structs}"))
 
+    # The log topic arrives as rerun's TextLog archetype.
+    textlog = re.search(r"- /stack/log - data columns: \[[^\]]*TextLog:text[^\]]*\]", brief)
+    results.append(("/stack/log is a TextLog", textlog is not None, "no TextLog:text column"))
+
     for name, ok, detail in results:
         print(f"{'ok  ' if ok else 'FAIL'} {name}{'' if ok else ': ' + detail}")
     failed = sum(1 for _, ok, _ in results if not ok)
