@@ -19,14 +19,7 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 
 /// The recorded topics, in a fixed order (index = position in the counts).
-pub const TOPICS: [&str; 6] = [
-    Measurement::TOPIC,
-    Truth::TOPIC,
-    Estimate::TOPIC,
-    Command::TOPIC,
-    Timing::TOPIC,
-    Log::TOPIC,
-];
+pub use slipstream_schemas::TOPICS;
 
 /// Chunks are closed at least this often.
 pub const CHUNK_PERIOD: Duration = Duration::from_secs(1);

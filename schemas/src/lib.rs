@@ -19,6 +19,16 @@ compile_error!(
     "slipstream samples are recorded as their raw bytes, which are CDR only on little-endian hosts"
 );
 
+/// Every topic of SPEC §3, in the order counts are reported in.
+pub const TOPICS: [&str; 6] = [
+    <Measurement as Sample>::TOPIC,
+    <Truth as Sample>::TOPIC,
+    <Estimate as Sample>::TOPIC,
+    <Command as Sample>::TOPIC,
+    <Timing as Sample>::TOPIC,
+    <Log as Sample>::TOPIC,
+];
+
 /// Encapsulation header of a little-endian plain CDR (XCDR1) message.
 pub const CDR_HEADER: [u8; 4] = [0x00, 0x01, 0x00, 0x00];
 

@@ -6,7 +6,7 @@ use crate::spec::{Mode, RunSpec};
 use anyhow::{anyhow, bail, Context, Result};
 use serde::Serialize;
 use slipstream_plant::PlantStatus;
-use slipstream_schemas::Sample;
+use slipstream_schemas::TOPICS;
 use slipstream_schemas::{Command, Estimate, Log, Measurement, Role, Timing, Truth};
 use slipstream_sim::{write_trace_row, RunSummary, SummaryBuilder, TickRecord, TRACE_HEADER};
 use std::collections::{BTreeMap, VecDeque};
@@ -469,16 +469,6 @@ pub fn launch(spec: &RunSpec, options: &LaunchOptions) -> Result<StackSummary> {
         recorded,
     })
 }
-
-/// The topics counted in the summary, in the recorder's order.
-const TOPICS: [&str; 6] = [
-    Measurement::TOPIC,
-    Truth::TOPIC,
-    Estimate::TOPIC,
-    Command::TOPIC,
-    Timing::TOPIC,
-    Log::TOPIC,
-];
 
 /// Asks the recorder to finish (SIGTERM) and reads the counts it prints.
 fn finish_recording((_, mut child): (Role, Child)) -> Result<BTreeMap<String, u64>> {
