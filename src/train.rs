@@ -105,13 +105,7 @@ pub fn train(args: TrainArgs) -> Result<()> {
     let mut kernel = McDropout::new(&dropout, mc.passes, mc.seed)?;
     rows.push(evaluate("mlp-d", &mut dropout, Some(&mut kernel), &dataset));
 
-    let mean = dataset
-        .train
-        .targets
-        .iter()
-        .map(|t| f64::from(*t))
-        .sum::<f64>()
-        / dataset.train.len() as f64;
+    let mean = dataset.train.mean_target();
     let card = Card {
         dataset: dataset_config,
         split: dataset.split.clone(),

@@ -183,13 +183,19 @@ pub enum InspectError {
     NoSummary { path: String },
 }
 
-/// Reads the summary section and the manifest of a recording.
-pub fn inspect(path: &Path) -> Result<Inspection, InspectError> {
+/// The file's name for messages and its bytes.
+fn read_recording(path: &Path) -> Result<(String, Vec<u8>), InspectError> {
     let name = path.display().to_string();
     let bytes = std::fs::read(path).map_err(|source| InspectError::Read {
         path: name.clone(),
         source,
     })?;
+    Ok((name, bytes))
+}
+
+/// Reads the summary section and the manifest of a recording.
+pub fn inspect(path: &Path) -> Result<Inspection, InspectError> {
+    let (name, bytes) = read_recording(path)?;
     let format = |e: mcap::McapError| InspectError::Format {
         path: name.clone(),
         reason: e.to_string(),
@@ -321,11 +327,7 @@ pub struct Recovery {
 /// Rewrites every readable message and metadata record of a damaged recording (a recorder
 /// killed mid-run leaves no summary and perhaps half a chunk) into a valid, indexed file.
 pub fn recover(input: &Path, output: &Path) -> Result<Recovery, InspectError> {
-    let name = input.display().to_string();
-    let bytes = std::fs::read(input).map_err(|source| InspectError::Read {
-        path: name.clone(),
-        source,
-    })?;
+    let (name, bytes) = read_recording(input)?;
     let format = |e: mcap::McapError| InspectError::Format {
         path: name.clone(),
         reason: e.to_string(),

@@ -69,6 +69,11 @@ impl Windows {
         &self.inputs[i * width..(i + 1) * width]
     }
 
+    /// Mean of the targets.
+    pub fn mean_target(&self) -> f64 {
+        self.targets.iter().map(|t| f64::from(*t)).sum::<f64>() / self.len() as f64
+    }
+
     /// RMSE of predicting the mean target, the bar a network must clear.
     pub fn rmse_of_mean(&self, mean: f64) -> f64 {
         let sq: f64 = self

@@ -309,13 +309,7 @@ mod tests {
         let mut epochs = Vec::new();
         let trained = train(&dataset, &config, |r| epochs.push(*r)).unwrap();
         assert_eq!(epochs.len(), 3);
-        let mean = dataset
-            .train
-            .targets
-            .iter()
-            .map(|t| f64::from(*t))
-            .sum::<f64>()
-            / dataset.train.len() as f64;
+        let mean = dataset.train.mean_target();
         let bar = dataset.validation.rmse_of_mean(mean);
         assert!(
             trained.best_validation_rmse < 0.5 * bar,
