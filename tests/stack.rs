@@ -43,6 +43,24 @@ fn iceoryx_files() -> usize {
         })
 }
 
+/// The same files by name, for a failure message.
+fn iceoryx_listing() -> Vec<String> {
+    let mut names = Vec::new();
+    list(Path::new("/tmp/iceoryx2"), &mut names);
+    list(Path::new("/dev/shm"), &mut names);
+    names
+}
+
+fn list(dir: &Path, names: &mut Vec<String>) {
+    for entry in std::fs::read_dir(dir).into_iter().flatten().flatten() {
+        if entry.path().is_dir() {
+            list(&entry.path(), names);
+        } else {
+            names.push(entry.path().display().to_string());
+        }
+    }
+}
+
 fn walk(dir: &Path) -> usize {
     std::fs::read_dir(dir).map_or(0, |entries| {
         entries
@@ -321,7 +339,8 @@ fn killing_a_service_stops_the_stack_and_the_next_run_is_clean() {
         );
         assert!(
             iceoryx_files() <= before,
-            "{victim}: shared memory left behind"
+            "{victim}: shared memory left behind: {:?}",
+            iceoryx_listing()
         );
     }
     let next = json(

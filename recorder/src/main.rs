@@ -40,7 +40,7 @@ fn run(args: &Args) -> Result<[u64; 6]> {
         .with_context(|| format!("cannot read {}", args.manifest.display()))?;
     let manifest: BTreeMap<String, String> = serde_json::from_str(&text).context("manifest")?;
     let mut recorder = Recorder::create(&args.out, &manifest, args.start_epoch_ns)?;
-    let stack = Stack::new(&args.namespace, "recorder")?;
+    let stack = Stack::supervised(&args.namespace, "recorder")?;
     let listener = stack.listener(Wake::Observer)?;
     let waitset = ipc::wait_set()?;
     let wake = ipc::Waiter::new(&listener, &waitset)?;

@@ -1,6 +1,7 @@
 //! The thin IPC layer: iceoryx2 ports of a run's namespace, wake-ups, dead-node cleanup.
 
 use anyhow::{anyhow, Result};
+use iceoryx2::node::NodeCleanupFailure;
 use iceoryx2::port::listener::{Listener, ListenerWaitError};
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
@@ -46,11 +47,29 @@ pub struct Stack {
 }
 
 impl Stack {
-    /// A node named after the process's role in the run `namespace`.
+    /// A node named after the process's role in the run `namespace`, which removes what dead
+    /// nodes left in shared memory when it starts and when it ends (the launcher's).
     pub fn new(namespace: &str, role: &str) -> Result<Self> {
+        Self::with_config(namespace, role, Config::global_config().clone())
+    }
+
+    /// A node for a supervised process (a service or the recorder), which leaves the removal of
+    /// dead nodes to its launcher. Were every service to clean up on its way out, one stopped
+    /// mid-way (SIGKILL after the grace period) would leave the dead node marked as being
+    /// cleaned, and nobody could remove it afterwards.
+    pub fn supervised(namespace: &str, role: &str) -> Result<Self> {
+        let mut config = Config::global_config().clone();
+        config.global.node.cleanup_dead_nodes_on_creation = false;
+        config.global.node.cleanup_dead_nodes_on_destruction = false;
+        config.global.service.cleanup_dead_nodes_on_open = false;
+        Self::with_config(namespace, role, config)
+    }
+
+    fn with_config(namespace: &str, role: &str, config: Config) -> Result<Self> {
         let name = NodeName::new(role).map_err(|e| anyhow!("node name `{role}`: {e:?}"))?;
         let node = NodeBuilder::new()
             .name(&name)
+            .config(&config)
             .create::<Ipc>()
             .map_err(|e| anyhow!("cannot create the iceoryx2 node of `{role}`: {e:?}"))?;
         Ok(Self {
@@ -235,17 +254,30 @@ pub fn quiet() {
     set_log_level(iceoryx2::prelude::LogLevel::Error);
 }
 
-/// Removes what processes killed earlier left in shared memory; returns (cleaned, failed).
-pub fn cleanup_dead_nodes() -> (u64, u64) {
-    let mut cleaned = (0, 0);
+/// What one pass over the dead nodes did.
+#[derive(Debug, Default, Clone, Copy, PartialEq, Eq)]
+pub struct Cleanup {
+    /// Dead nodes whose shared memory was removed.
+    pub removed: u64,
+    /// Dead nodes another process or thread was cleaning at that moment: worth another pass.
+    pub busy: u64,
+    /// Dead nodes iceoryx2 could not remove (a damaged node, another user's files).
+    pub failed: u64,
+}
+
+/// Removes what processes killed earlier left in shared memory.
+pub fn cleanup_dead_nodes() -> Cleanup {
+    let mut cleanup = Cleanup::default();
     let _ = Node::<Ipc>::list(Config::global_config(), |state| {
         if let NodeState::Dead(view) = state {
             match view.try_remove_stale_resources() {
-                Ok(_) => cleaned.0 += 1,
-                Err(_) => cleaned.1 += 1,
+                Ok(_) | Err(NodeCleanupFailure::ResourcesAlreadyCleanedUp) => cleanup.removed += 1,
+                Err(NodeCleanupFailure::AnotherInstanceIsCleaningUpTheNode)
+                | Err(NodeCleanupFailure::Interrupt) => cleanup.busy += 1,
+                Err(_) => cleanup.failed += 1,
             }
         }
         CallbackProgression::Continue
     });
-    cleaned
+    cleanup
 }

@@ -274,6 +274,21 @@ fn stop_all(children: &mut [(Role, Child)]) {
     }
 }
 
+/// Removes every dead node, retrying while one is busy (a cleanup another thread or process
+/// began); returns how many went.
+fn remove_dead_nodes() -> u64 {
+    let mut removed = 0;
+    for _ in 0..50 {
+        let pass = ipc::cleanup_dead_nodes();
+        removed += pass.removed;
+        if pass.busy == 0 {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    removed
+}
+
 /// Launches the run and returns its summary once the plant has stopped.
 pub fn launch(spec: &RunSpec, options: &LaunchOptions) -> Result<StackSummary> {
     ipc::quiet();
@@ -388,6 +403,12 @@ pub fn launch(spec: &RunSpec, options: &LaunchOptions) -> Result<StackSummary> {
             }
         }
     };
+    // A dead service's shared memory goes while the others still hold their ends of it.
+    let mut cleaned = if outcome.is_err() {
+        ipc::cleanup_dead_nodes().removed
+    } else {
+        0
+    };
     // The services first, then the recorder, which drains what they published and finishes.
     let recorder = children
         .iter()
@@ -402,7 +423,7 @@ pub fn launch(spec: &RunSpec, options: &LaunchOptions) -> Result<StackSummary> {
     let observed = observer
         .join()
         .map_err(|_| anyhow!("the observer thread panicked"))?;
-    let (cleaned, _) = ipc::cleanup_dead_nodes();
+    cleaned += remove_dead_nodes();
     outcome.map_err(|e| {
         if cleaned > 0 {
             e.context(format!(
@@ -472,9 +493,11 @@ pub fn launch(spec: &RunSpec, options: &LaunchOptions) -> Result<StackSummary> {
 
 /// Asks the recorder to finish (SIGTERM) and reads the counts it prints.
 fn finish_recording((_, mut child): (Role, Child)) -> Result<BTreeMap<String, u64>> {
-    // SAFETY: kill(2) on the pid of a child we have not reaped yet.
-    unsafe {
-        libc::kill(child.id() as i32, libc::SIGTERM);
+    if child.try_wait()?.is_none() {
+        // SAFETY: kill(2) on the pid of a child we have not reaped yet.
+        unsafe {
+            libc::kill(child.id() as i32, libc::SIGTERM);
+        }
     }
     let until = Instant::now() + Duration::from_secs(20);
     while child.try_wait()?.is_none() {

@@ -75,7 +75,7 @@ fn realtime_scheduling(role: &str) {
 
 /// The process's node; in realtime mode its publishers never wait for a stalled subscriber.
 fn open_stack(args: &ServiceArgs, role: &str) -> Result<Stack> {
-    let mut stack = Stack::new(&args.namespace, role)?;
+    let mut stack = Stack::supervised(&args.namespace, role)?;
     if args.mode == Mode::Realtime {
         stack.never_wait_for_subscribers();
     }
