@@ -9,6 +9,8 @@ use slipstream_sim::{RunConfig, RunSummary};
 use std::io::Write;
 use std::process::ExitCode;
 
+mod eval;
+mod replay;
 mod trace;
 mod train;
 
@@ -42,6 +44,10 @@ enum Command {
         #[arg(short = 'o', long = "output")]
         output: std::path::PathBuf,
     },
+    /// Re-feed recorded streams to estimator variants offline and compare their RMSE.
+    Replay(replay::ReplayArgs),
+    /// Run the scenario suite through the stack and write the paper's tables and figures.
+    Eval(eval::EvalArgs),
     /// List the scenario suite.
     Scenarios,
     /// Train mlp-s and mlp-d on the dataset of SPEC §8 and write their weights and card.
@@ -117,6 +123,8 @@ fn run(cli: Cli) -> Result<()> {
             ))
         }
         Command::Train(args) => train::train(args),
+        Command::Replay(args) => replay::run(args),
+        Command::Eval(args) => eval::run(args),
     }
 }
 

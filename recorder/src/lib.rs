@@ -344,9 +344,7 @@ pub fn recover(input: &Path, output: &Path) -> Result<Recovery, InspectError> {
     let mut writer = write_options.create(BufWriter::new(file)).map_err(format)?;
 
     let mut metadata = 0;
-    for record in
-        mcap::read::LinearReader::new_with_options(&bytes, options.into()).map_err(format)?
-    {
+    for record in mcap::read::LinearReader::new_with_options(&bytes, options).map_err(format)? {
         match record {
             Ok(mcap::records::Record::Metadata(m)) => {
                 writer.write_metadata(&m).map_err(format)?;
@@ -358,7 +356,7 @@ pub fn recover(input: &Path, output: &Path) -> Result<Recovery, InspectError> {
     }
     let mut messages = 0;
     let mut stopped_at = None;
-    for message in mcap::MessageStream::new_with_options(&bytes, options.into()).map_err(format)? {
+    for message in mcap::MessageStream::new_with_options(&bytes, options).map_err(format)? {
         match message {
             Ok(message) => {
                 writer.write(&message).map_err(format)?;

@@ -310,9 +310,12 @@ pub fn launch(spec: &RunSpec, options: &LaunchOptions) -> Result<StackSummary> {
         .duration_since(std::time::UNIX_EPOCH)
         .unwrap_or_default();
     let start_epoch_ns = start.as_nanos() as u64;
+    // Unique among this process's runs (eval launches several at once) and across processes.
+    static RUNS: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
     let namespace = format!(
-        "run-{}-{:x}",
+        "run-{}-{}-{:x}",
         std::process::id(),
+        RUNS.fetch_add(1, Ordering::Relaxed),
         start_epoch_ns & 0xffff_ffff_ffff
     );
     let supervisor = Stack::new(&namespace, "launcher")?;

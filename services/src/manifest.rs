@@ -51,6 +51,10 @@ pub fn manifest(
             spec.to_args().join(" ")
         ),
     );
+    m.insert(
+        "run_args".into(),
+        serde_json::to_string(&spec.to_args()).unwrap_or_default(),
+    );
     for kind in [NetworkKind::Standard, NetworkKind::Dropout] {
         let hash = match &config.estimator.learned.models {
             ModelSource::Shipped => fnv1a64(if kind == NetworkKind::Standard {

@@ -71,18 +71,38 @@ impl RunSpec {
     /// The run configuration every process builds from the same arguments.
     pub fn run_config(&self) -> Result<RunConfig> {
         let scenario = slipstream_scenarios::load(&self.scenario)?;
-        let mut estimator = EstimatorConfig::for_variant(self.variant()?);
+        let mut config = RunConfig::new(scenario, self.estimator_config(self.variant()?));
+        config.controller_profile = ControllerProfile::from_name(&self.controller)?;
+        config.loop_mode = self.loop_mode;
+        config.seed = self.seed;
+        Ok(config)
+    }
+
+    /// The estimator settings these arguments give `variant` (replay asks this of a recording's
+    /// arguments for variants other than the one it ran).
+    pub fn estimator_config(&self, variant: VariantCode) -> EstimatorConfig {
+        let mut estimator = EstimatorConfig::for_variant(variant);
         if self.sort_window {
             estimator.learned.window_order = WindowOrder::SlipDescending;
         }
         if let Some(dir) = &self.models {
             estimator.learned.models = ModelSource::Dir(dir.clone());
         }
-        let mut config = RunConfig::new(scenario, estimator);
-        config.controller_profile = ControllerProfile::from_name(&self.controller)?;
-        config.loop_mode = self.loop_mode;
-        config.seed = self.seed;
-        Ok(config)
+        estimator
+    }
+
+    /// The run arguments back from [`RunSpec::to_args`] (as a recording's manifest keeps them).
+    pub fn from_args(args: &[String]) -> Result<Self> {
+        #[derive(clap::Parser)]
+        struct Spec {
+            #[command(flatten)]
+            spec: RunSpec,
+        }
+        use clap::Parser;
+        let parsed =
+            Spec::try_parse_from(std::iter::once("run".to_owned()).chain(args.iter().cloned()))
+                .map_err(|e| anyhow::anyhow!("bad run arguments {args:?}: {e}"))?;
+        Ok(parsed.spec)
     }
 
     /// The same run as arguments for a service process.

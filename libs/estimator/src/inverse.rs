@@ -42,6 +42,15 @@ pub struct SlipFriction {
     pub valid: bool,
 }
 
+impl SlipFriction {
+    /// No pair (before the first measurement).
+    pub const INVALID: Self = Self {
+        slip: f64::NAN,
+        friction: f64::NAN,
+        valid: false,
+    };
+}
+
 /// Turns measurements into (λ̂, μ̂). The torque goes through the same lag as the derivatives so
 /// that J ω̇ + T_b combines signals of the same age.
 #[derive(Debug, Clone)]

@@ -1,8 +1,9 @@
 //! The estimator pipeline: inverse model → variant → output filter → estimate sample.
 
 use crate::filters::LowPass;
-use crate::variants::{EstimatorInput, OptimalSlipEstimator};
-use crate::{InverseModel, InverseModelConfig};
+use crate::learned::{self, Learned, NetworkKind};
+use crate::variants::{EstimatorInput, OptimalSlipEstimator, RawEstimate};
+use crate::{BuildError, EstimatorConfig, InverseModel, InverseModelConfig, SlipFriction};
 use slipstream_plant::{Vehicle, TICK_S};
 use slipstream_schemas::{Estimate, Measurement, VariantCode};
 
@@ -44,32 +45,21 @@ impl Estimator {
     #[inline]
     pub fn step(&mut self, measurement: &Measurement, true_optimal_slip: f64) -> Estimate {
         let pair = self.inverse.update(measurement);
-        let input = EstimatorInput {
-            tick: measurement.tick,
-            t_ns: measurement.t_ns,
-            slip: pair.slip,
-            friction: pair.friction,
-            valid: pair.valid,
-            true_optimal_slip,
-        };
-        let raw = self.core.estimate(&input);
-        let optimal_slip = match (&mut self.output_filter, raw.valid) {
-            (Some(filter), true) => filter.update(raw.optimal_slip),
-            (Some(filter), false) => filter.value().unwrap_or(f64::NAN),
-            (None, _) => raw.optimal_slip,
-        };
-        Estimate {
-            tick: measurement.tick,
-            t_ns: measurement.t_ns,
-            slip: pair.slip,
-            friction: pair.friction,
-            optimal_slip,
-            raw_optimal_slip: raw.optimal_slip,
-            sigma: raw.sigma,
-            compute_ns: 0,
-            variant: self.variant().code(),
-            valid: u32::from(raw.valid && optimal_slip.is_finite()),
-        }
+        let raw = self
+            .core
+            .estimate(&input(measurement, &pair, true_optimal_slip));
+        output(
+            measurement,
+            &pair,
+            raw,
+            &mut self.output_filter,
+            self.core.variant(),
+        )
+    }
+
+    /// The variant inside, for a [`Bank`].
+    fn into_core(self) -> Box<dyn OptimalSlipEstimator> {
+        self.core
     }
 
     pub fn reset(&mut self) {
@@ -77,6 +67,228 @@ impl Estimator {
         self.core.reset();
         if let Some(filter) = &mut self.output_filter {
             filter.reset();
+        }
+    }
+}
+
+/// What a variant sees of tick k.
+#[inline]
+fn input(measurement: &Measurement, pair: &SlipFriction, true_optimal_slip: f64) -> EstimatorInput {
+    EstimatorInput {
+        tick: measurement.tick,
+        t_ns: measurement.t_ns,
+        slip: pair.slip,
+        friction: pair.friction,
+        valid: pair.valid,
+        true_optimal_slip,
+    }
+}
+
+/// The estimate sample of tick k from a variant's raw answer, through the output filter.
+#[inline]
+fn output(
+    measurement: &Measurement,
+    pair: &SlipFriction,
+    raw: RawEstimate,
+    filter: &mut Option<LowPass>,
+    variant: VariantCode,
+) -> Estimate {
+    let optimal_slip = match (filter, raw.valid) {
+        (Some(filter), true) => filter.update(raw.optimal_slip),
+        (Some(filter), false) => filter.value().unwrap_or(f64::NAN),
+        (None, _) => raw.optimal_slip,
+    };
+    Estimate {
+        tick: measurement.tick,
+        t_ns: measurement.t_ns,
+        slip: pair.slip,
+        friction: pair.friction,
+        optimal_slip,
+        raw_optimal_slip: raw.optimal_slip,
+        sigma: raw.sigma,
+        compute_ns: 0,
+        variant: variant.code(),
+        valid: u32::from(raw.valid && optimal_slip.is_finite()),
+    }
+}
+
+/// Where one estimator of a [`Bank`] gets its raw answer.
+enum Source {
+    /// Its own variant.
+    Own(Box<dyn OptimalSlipEstimator>),
+    /// A `kal` of the bank, built here so that `mlp-d` can read its passes.
+    Kalman(Box<Learned>),
+    /// `mlp-d`: the passes of the `kal` at this index, which has the same settings.
+    DropoutOf(usize),
+}
+
+struct Member {
+    variant: VariantCode,
+    /// Index of its inverse model in [`Bank::inverse`].
+    inverse: usize,
+    source: Source,
+    filter: Option<LowPass>,
+    raw: RawEstimate,
+}
+
+/// Several estimators fed the same measurements, each giving exactly what its own [`Estimator`]
+/// would, with the work they have in common done once: one inverse model per distinct
+/// configuration, and one set of MC-dropout passes for `mlp-d` and `kal` when their settings
+/// agree. What replay runs.
+pub struct Bank {
+    inverse: Vec<(InverseModelConfig, InverseModel, SlipFriction)>,
+    members: Vec<Member>,
+}
+
+impl Bank {
+    /// One estimator per configuration, in that order.
+    pub fn new(vehicle: Vehicle, configs: &[EstimatorConfig]) -> Result<Self, BuildError> {
+        let mut inverse: Vec<(InverseModelConfig, InverseModel, SlipFriction)> = Vec::new();
+        let mut members = Vec::with_capacity(configs.len());
+        for config in configs {
+            // Validates the configuration (and loads the model) as the live estimator does.
+            let built = config.build(vehicle)?;
+            let index = match inverse
+                .iter()
+                .position(|(c, ..)| *c == config.inverse_model)
+            {
+                Some(i) => i,
+                None => {
+                    inverse.push((
+                        config.inverse_model,
+                        InverseModel::new(vehicle, config.inverse_model),
+                        SlipFriction::INVALID,
+                    ));
+                    inverse.len() - 1
+                }
+            };
+            let source = match config.variant {
+                VariantCode::Kal => {
+                    let net = learned::load(NetworkKind::Dropout, &config.learned.models)?;
+                    Source::Kalman(Box::new(Learned::new(
+                        VariantCode::Kal,
+                        net,
+                        config.learned.clone(),
+                    )?))
+                }
+                _ => Source::Own(built.into_core()),
+            };
+            members.push(Member {
+                variant: config.variant,
+                inverse: index,
+                source,
+                filter: config
+                    .output_filter_tau_s
+                    .map(|tau| LowPass::new(tau, TICK_S)),
+                raw: RawEstimate::INVALID,
+            });
+        }
+        // mlp-d reads the passes of a kal with the same settings and inverse model, if any.
+        for i in 0..members.len() {
+            if members[i].variant != VariantCode::MlpD {
+                continue;
+            }
+            let partner = members.iter().position(|m| match &m.source {
+                Source::Kalman(kal) => {
+                    m.inverse == members[i].inverse && *kal.config() == configs[i].learned
+                }
+                _ => false,
+            });
+            if let Some(k) = partner {
+                members[i].source = Source::DropoutOf(k);
+            }
+        }
+        Ok(Self { inverse, members })
+    }
+
+    pub fn len(&self) -> usize {
+        self.members.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.members.is_empty()
+    }
+
+    /// The variants, in the order of the configurations.
+    pub fn variants(&self) -> impl Iterator<Item = VariantCode> + '_ {
+        self.members.iter().map(|m| m.variant)
+    }
+
+    /// Tick k for every estimator: `out[i]` is what estimator i gives.
+    pub fn step(
+        &mut self,
+        measurement: &Measurement,
+        true_optimal_slip: f64,
+        out: &mut [Estimate],
+    ) {
+        assert_eq!(out.len(), self.members.len(), "one estimate per estimator");
+        for (_, model, pair) in &mut self.inverse {
+            *pair = model.update(measurement);
+        }
+        // Own answers first, so that mlp-d can read the kal it shares passes with.
+        for member in &mut self.members {
+            let pair = &self.inverse[member.inverse].2;
+            let input = input(measurement, pair, true_optimal_slip);
+            member.raw = match &mut member.source {
+                Source::Own(core) => core.estimate(&input),
+                Source::Kalman(kal) => kal.estimate(&input),
+                Source::DropoutOf(_) => continue,
+            };
+        }
+        for i in 0..self.members.len() {
+            if let Source::DropoutOf(k) = self.members[i].source {
+                if let Source::Kalman(kal) = &self.members[k].source {
+                    self.members[i].raw = kal.dropout_estimate().unwrap_or(RawEstimate::INVALID);
+                }
+            }
+        }
+        for (member, out) in self.members.iter_mut().zip(out) {
+            let pair = &self.inverse[member.inverse].2;
+            *out = output(
+                measurement,
+                pair,
+                member.raw,
+                &mut member.filter,
+                member.variant,
+            );
+        }
+    }
+}
+
+impl std::fmt::Debug for Bank {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Bank")
+            .field("variants", &self.variants().collect::<Vec<_>>())
+            .field("inverse_models", &self.inverse.len())
+            .finish_non_exhaustive()
+    }
+}
+
+/// Root mean square of λ̂* − λ* over the ticks added, in the order added: what runs report.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Rmse {
+    squared_error: f64,
+    ticks: u64,
+}
+
+impl Rmse {
+    #[inline]
+    pub fn add(&mut self, estimate: f64, truth: f64) {
+        let error = estimate - truth;
+        self.squared_error += error * error;
+        self.ticks += 1;
+    }
+
+    pub fn ticks(&self) -> u64 {
+        self.ticks
+    }
+
+    /// 0 before the first tick.
+    pub fn value(&self) -> f64 {
+        if self.ticks == 0 {
+            0.0
+        } else {
+            (self.squared_error / self.ticks as f64).sqrt()
         }
     }
 }

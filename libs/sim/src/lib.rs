@@ -5,7 +5,7 @@ use serde::Serialize;
 use slipstream_controller::{
     ControllerConfig, ControllerError, ControllerEvent, ControllerProfile, SlipController,
 };
-use slipstream_estimator::{BuildError, EstimatorConfig};
+use slipstream_estimator::{BuildError, EstimatorConfig, Rmse};
 use slipstream_plant::{Plant, PlantError, PlantStatus};
 use slipstream_scenarios::Scenario;
 use slipstream_schemas::{Command, Estimate, LoopMode, Measurement, Truth};
@@ -108,15 +108,15 @@ pub struct RunSummary {
 #[derive(Debug, Clone, Default)]
 pub struct SummaryBuilder {
     ticks: u64,
-    squared_error: f64,
+    rmse: Rmse,
     locked_ticks: u64,
     fallback_ticks: u64,
 }
 
 impl SummaryBuilder {
     pub fn add(&mut self, record: &TickRecord) {
-        let error = record.estimate.optimal_slip - record.truth.optimal_slip;
-        self.squared_error += error * error;
+        self.rmse
+            .add(record.estimate.optimal_slip, record.truth.optimal_slip);
         self.ticks += 1;
         self.locked_ticks += u64::from(record.truth.wheel_locked);
         self.fallback_ticks += u64::from(record.command.fallback);
@@ -141,11 +141,7 @@ impl SummaryBuilder {
             locked_ticks: self.locked_ticks,
             stop_distance_m: final_truth.position_m,
             stop_time_s: final_truth.t_ns as f64 * 1e-9,
-            rmse: if self.ticks == 0 {
-                0.0
-            } else {
-                (self.squared_error / self.ticks as f64).sqrt()
-            },
+            rmse: self.rmse.value(),
             fallback_ticks: self.fallback_ticks,
         }
     }

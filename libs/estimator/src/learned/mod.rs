@@ -75,6 +75,18 @@ enum Head {
     DropoutKalman(McDropout, SlipKalman),
 }
 
+/// `mlp-d`'s answer from the passes' mean and variance, and the variance it stands on.
+fn dropout_estimate(e: McEstimate, tau_inverse: Option<f64>) -> (RawEstimate, f64) {
+    let (lo, hi) = OUTPUT_RANGE;
+    let variance = e.variance + tau_inverse.unwrap_or(0.0);
+    let estimate = RawEstimate {
+        optimal_slip: e.mean.clamp(lo, hi),
+        sigma: variance.sqrt(),
+        valid: e.mean.is_finite(),
+    };
+    (estimate, variance)
+}
+
 /// One learned estimator: delay line → network (plain, MC dropout, or MC dropout + Kalman).
 pub struct Learned {
     variant: VariantCode,
@@ -85,6 +97,9 @@ pub struct Learned {
     pairs: Vec<(f32, f32)>,
     head: Head,
     last: RawEstimate,
+    /// `kal`'s MC-dropout answer before the Kalman filter: what `mlp-d` with the same settings
+    /// gives, so a replay asked for both runs the passes once.
+    last_dropout: RawEstimate,
 }
 
 impl Learned {
@@ -113,12 +128,19 @@ impl Learned {
             config,
             net,
             head,
-            last: RawEstimate {
-                optimal_slip: f64::NAN,
-                sigma: f64::NAN,
-                valid: false,
-            },
+            last: RawEstimate::INVALID,
+            last_dropout: RawEstimate::INVALID,
         })
+    }
+
+    /// For `kal`: the latest MC-dropout estimate before the Kalman filter, equal bit for bit to
+    /// what `mlp-d` with the same settings answers at this tick. `None` for the other variants.
+    pub fn dropout_estimate(&self) -> Option<RawEstimate> {
+        matches!(self.head, Head::DropoutKalman(..)).then_some(self.last_dropout)
+    }
+
+    pub fn config(&self) -> &LearnedConfig {
+        &self.config
     }
 
     /// Runs the network on the current window.
@@ -144,21 +166,16 @@ impl Learned {
                 }
             }
             Head::Dropout(mc) => {
-                let e = mc.run(&self.net, &self.window);
-                let variance = e.variance + self.config.tau_inverse.unwrap_or(0.0);
-                RawEstimate {
-                    optimal_slip: e.mean.clamp(lo, hi),
-                    sigma: variance.sqrt(),
-                    valid: e.mean.is_finite(),
-                }
+                dropout_estimate(mc.run(&self.net, &self.window), self.config.tau_inverse).0
             }
             Head::DropoutKalman(mc, kalman) => {
-                let e = mc.run(&self.net, &self.window);
-                let variance = e.variance + self.config.tau_inverse.unwrap_or(0.0);
-                let x = kalman.update(e.mean.clamp(lo, hi), variance);
+                let (dropout, variance) =
+                    dropout_estimate(mc.run(&self.net, &self.window), self.config.tau_inverse);
+                self.last_dropout = dropout;
+                let x = kalman.update(dropout.optimal_slip, variance);
                 RawEstimate {
                     optimal_slip: x,
-                    sigma: variance.sqrt(),
+                    sigma: dropout.sigma,
                     valid: x.is_finite(),
                 }
             }
@@ -185,11 +202,8 @@ impl OptimalSlipEstimator for Learned {
 
     fn reset(&mut self) {
         self.delay.reset();
-        self.last = RawEstimate {
-            optimal_slip: f64::NAN,
-            sigma: f64::NAN,
-            valid: false,
-        };
+        self.last = RawEstimate::INVALID;
+        self.last_dropout = RawEstimate::INVALID;
         match &mut self.head {
             Head::Standard => {}
             Head::Dropout(mc) => mc.reseed(self.config.seed),

@@ -1,0 +1,238 @@
+//! SVG figures: time responses (λ*, each λ̂*, σ) and grouped bars (stopping distances).
+
+use anyhow::{anyhow, Result};
+use plotters::coord::CoordTranslate;
+use plotters::prelude::*;
+use slipstream_schemas::Estimate;
+use std::path::Path;
+
+/// Points drawn per line at most; longer series are thinned evenly.
+const MAX_POINTS: usize = 2500;
+
+/// One estimator's λ̂* and σ over the ticks of a time response.
+#[derive(Debug, Clone)]
+pub struct Line<'a> {
+    pub name: &'a str,
+    pub optimal_slip: Vec<f64>,
+    pub sigma: Vec<f64>,
+}
+
+impl<'a> Line<'a> {
+    pub fn of_estimates(name: &'a str, estimates: &[Estimate]) -> Self {
+        Self {
+            name,
+            optimal_slip: estimates.iter().map(|e| e.optimal_slip).collect(),
+            sigma: estimates.iter().map(|e| e.sigma).collect(),
+        }
+    }
+}
+
+/// A colour per series, the same for a variant in every figure when series come in the same
+/// order.
+fn colour(i: usize) -> RGBColor {
+    const PALETTE: [RGBColor; 8] = [
+        RGBColor(31, 119, 180),
+        RGBColor(255, 127, 14),
+        RGBColor(44, 160, 44),
+        RGBColor(214, 39, 40),
+        RGBColor(148, 103, 189),
+        RGBColor(140, 86, 75),
+        RGBColor(227, 119, 194),
+        RGBColor(127, 127, 127),
+    ];
+    PALETTE[i % PALETTE.len()]
+}
+
+fn finite_points(t: &[f64], y: &[f64]) -> Vec<(f64, f64)> {
+    let step = t.len().div_ceil(MAX_POINTS).max(1);
+    t.iter()
+        .zip(y)
+        .step_by(step)
+        .filter(|(_, y)| y.is_finite())
+        .map(|(t, y)| (*t, *y))
+        .collect()
+}
+
+fn plot_error<E: std::error::Error + Send + Sync>(e: DrawingAreaErrorKind<E>) -> anyhow::Error {
+    anyhow!("drawing: {e}")
+}
+
+fn legend<'a, DB: DrawingBackend + 'a, CT: CoordTranslate>(
+    chart: &mut ChartContext<'a, DB, CT>,
+    position: SeriesLabelPosition,
+) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .position(position)
+        .draw()
+        .map_err(plot_error)
+}
+
+/// λ* and each line's λ̂* over time above, σ of the lines that have one below.
+pub fn time_response(
+    path: &Path,
+    title: &str,
+    t_s: &[f64],
+    truth: &[f64],
+    lines: &[Line<'_>],
+) -> Result<()> {
+    let root = SVGBackend::new(path, (1100, 720)).into_drawing_area();
+    root.fill(&WHITE).map_err(plot_error)?;
+    let (upper, lower) = root.split_vertically(470);
+    let t_end = t_s.last().copied().unwrap_or(1.0).max(1e-3);
+    let y_max = truth
+        .iter()
+        .chain(lines.iter().flat_map(|l| l.optimal_slip.iter()))
+        .filter(|v| v.is_finite())
+        .fold(0.05f64, |a, b| a.max(*b))
+        .min(1.0)
+        * 1.1;
+
+    let mut chart = ChartBuilder::on(&upper)
+        .caption(title, ("sans-serif", 22))
+        .margin(12)
+        .x_label_area_size(32)
+        .y_label_area_size(56)
+        .build_cartesian_2d(0.0..t_end, 0.0..y_max)
+        .map_err(plot_error)?;
+    chart
+        .configure_mesh()
+        .light_line_style(WHITE)
+        .x_desc("time [s]")
+        .y_desc("optimal slip λ*")
+        .draw()
+        .map_err(plot_error)?;
+    for (i, line) in lines.iter().enumerate() {
+        let c = colour(i);
+        chart
+            .draw_series(LineSeries::new(
+                finite_points(t_s, &line.optimal_slip),
+                c.stroke_width(2),
+            ))
+            .map_err(plot_error)?
+            .label(format!("λ̂* {}", line.name))
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2)));
+    }
+    // The truth on top, dashed, so that a variant on it (gt) does not hide it.
+    chart
+        .draw_series(DashedLineSeries::new(
+            finite_points(t_s, truth),
+            8,
+            5,
+            BLACK.stroke_width(2),
+        ))
+        .map_err(plot_error)?
+        .label("λ* (truth)")
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], BLACK.stroke_width(2)));
+    legend(&mut chart, SeriesLabelPosition::UpperRight)?;
+
+    let with_sigma: Vec<(usize, &Line<'_>)> = lines
+        .iter()
+        .enumerate()
+        .filter(|(_, l)| l.sigma.iter().any(|s| s.is_finite() && *s > 0.0))
+        .collect();
+    let s_max = with_sigma
+        .iter()
+        .flat_map(|(_, l)| l.sigma.iter())
+        .filter(|v| v.is_finite())
+        .fold(1e-3f64, |a, b| a.max(*b))
+        * 1.1;
+    let mut chart = ChartBuilder::on(&lower)
+        .margin(12)
+        .x_label_area_size(32)
+        .y_label_area_size(56)
+        .build_cartesian_2d(0.0..t_end, 0.0..s_max)
+        .map_err(plot_error)?;
+    chart
+        .configure_mesh()
+        .light_line_style(WHITE)
+        .x_desc("time [s]")
+        .y_desc("σ of λ̂*")
+        .draw()
+        .map_err(plot_error)?;
+    for (i, line) in &with_sigma {
+        let c = colour(*i);
+        chart
+            .draw_series(LineSeries::new(
+                finite_points(t_s, &line.sigma),
+                c.stroke_width(2),
+            ))
+            .map_err(plot_error)?
+            .label(format!("σ {}", line.name))
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2)));
+    }
+    if !with_sigma.is_empty() {
+        legend(&mut chart, SeriesLabelPosition::UpperRight)?;
+    }
+    root.present().map_err(plot_error)?;
+    Ok(())
+}
+
+/// Grouped bars: for each group (a scenario), one bar per series (a variant); NaN leaves a gap.
+pub fn grouped_bars(
+    path: &Path,
+    title: &str,
+    y_desc: &str,
+    groups: &[String],
+    series: &[(&str, Vec<f64>)],
+) -> Result<()> {
+    let root = SVGBackend::new(path, (1300, 560)).into_drawing_area();
+    root.fill(&WHITE).map_err(plot_error)?;
+    let y_max = series
+        .iter()
+        .flat_map(|(_, v)| v.iter())
+        .filter(|v| v.is_finite())
+        .fold(1e-9f64, |a, b| a.max(*b))
+        * 1.12;
+    let n = series.len().max(1);
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 22))
+        .margin(12)
+        .x_label_area_size(36)
+        .y_label_area_size(64)
+        .build_cartesian_2d(0.0..groups.len() as f64, 0.0..y_max)
+        .map_err(plot_error)?;
+    let labels = groups.to_vec();
+    chart
+        .configure_mesh()
+        .disable_x_mesh()
+        .light_line_style(WHITE)
+        .x_labels(groups.len() * 2 + 1)
+        .x_label_formatter(&move |x| {
+            let i = x.floor() as usize;
+            if (x - i as f64 - 0.5).abs() < 1e-6 {
+                labels.get(i).cloned().unwrap_or_default()
+            } else {
+                String::new()
+            }
+        })
+        .y_desc(y_desc)
+        .draw()
+        .map_err(plot_error)?;
+    let width = 0.8 / n as f64;
+    for (j, (name, values)) in series.iter().enumerate() {
+        let c = colour(j);
+        chart
+            .draw_series(
+                values
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, v)| v.is_finite())
+                    .map(|(i, v)| {
+                        let x0 = i as f64 + 0.1 + j as f64 * width;
+                        Rectangle::new([(x0, 0.0), (x0 + width * 0.92, *v)], c.filled())
+                    }),
+            )
+            .map_err(plot_error)?
+            .label(*name)
+            .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 14, y + 5)], c.filled()));
+    }
+    legend(&mut chart, SeriesLabelPosition::UpperLeft)?;
+    root.present().map_err(plot_error)?;
+    Ok(())
+}

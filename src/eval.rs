@@ -1,0 +1,580 @@
+//! `slipstream eval`: the scenario suite through the real multi-process stack, in parallel
+//! runs, with the paper's tables and figures as a report.
+
+use crate::replay::variants;
+use crate::LoopArg;
+use anyhow::{anyhow, bail, Context, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use serde::Serialize;
+use slipstream_replay::plot;
+use slipstream_schemas::{LoopMode, VariantCode};
+use slipstream_services::{LaunchOptions, Mode, RunSpec};
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::Mutex;
+
+/// The learning card of the shipped models (Table 3).
+const SHIPPED_CARD: &str = include_str!("../models/card.json");
+
+#[derive(clap::Args)]
+pub struct EvalArgs {
+    /// Closed loop (Table 5: RMSE, distance, time) or open loop (Table 4: RMSE).
+    #[arg(long = "loop", value_enum, default_value = "closed")]
+    loop_mode: LoopArg,
+    /// Scenarios, comma separated (default: the whole suite of `slipstream scenarios`).
+    #[arg(long, value_delimiter = ',')]
+    scenarios: Vec<String>,
+    /// Variants, comma separated (default: gt,fixed,rls,mlp-s,mlp-d,kal in closed loop,
+    /// rls,mlp-s,mlp-d,kal in open loop).
+    #[arg(long, value_delimiter = ',')]
+    estimators: Vec<String>,
+    /// Where the recordings, report.json, report.md and plots/ go.
+    #[arg(long, value_name = "DIR")]
+    out: Option<PathBuf>,
+    /// Runs at a time (default: one per core).
+    #[arg(long, default_value_t = 0)]
+    jobs: usize,
+    /// Folder with mlp-s.safetensors, mlp-d.safetensors (and card.json); the shipped models
+    /// by default.
+    #[arg(long, value_name = "DIR")]
+    models: Option<PathBuf>,
+    /// Feed the learned variants their window sorted by slip.
+    #[arg(long)]
+    sort_window: bool,
+}
+
+/// One run of the evaluation, as `report.json` lists it.
+#[derive(Debug, Clone, Serialize)]
+pub struct EvalRow {
+    pub scenario: String,
+    pub estimator: String,
+    pub rmse: f64,
+    pub stop_distance_m: f64,
+    pub stop_time_s: f64,
+    pub stopped: bool,
+    pub wheel_locked: bool,
+    pub ticks: u64,
+    /// The run's recording, relative to the report.
+    pub mcap: String,
+}
+
+#[derive(Debug, Serialize)]
+struct RunError {
+    scenario: String,
+    estimator: String,
+    error: String,
+}
+
+#[derive(Debug, Serialize)]
+struct Report {
+    #[serde(rename = "loop")]
+    loop_mode: String,
+    scenarios: Vec<String>,
+    estimators: Vec<String>,
+    rows: Vec<EvalRow>,
+    errors: Vec<RunError>,
+    /// The learning table of the models used (Table 3).
+    learning: serde_json::Value,
+    /// The paper's claims, checked on these rows.
+    comparisons: Vec<Comparison>,
+    wall_s: f64,
+}
+
+/// One of the paper's claims, counted over scenarios.
+#[derive(Debug, Serialize)]
+struct Comparison {
+    claim: String,
+    holds_in: usize,
+    of: usize,
+    target: usize,
+    /// Scenarios where it does not hold.
+    exceptions: Vec<String>,
+}
+
+fn default_variants(loop_mode: LoopMode) -> Vec<VariantCode> {
+    use VariantCode::*;
+    match loop_mode {
+        LoopMode::Closed => vec![Gt, Fixed, Rls, MlpS, MlpD, Kal],
+        LoopMode::Open => vec![Rls, MlpS, MlpD, Kal],
+    }
+}
+
+pub fn run(args: EvalArgs) -> Result<()> {
+    let loop_mode = match args.loop_mode {
+        LoopArg::Closed => LoopMode::Closed,
+        LoopArg::Open => LoopMode::Open,
+    };
+    let scenarios: Vec<String> = if args.scenarios.is_empty() {
+        slipstream_scenarios::SUITE
+            .iter()
+            .map(|s| s.to_string())
+            .collect()
+    } else {
+        args.scenarios.iter().map(|s| s.trim().to_owned()).collect()
+    };
+    for s in &scenarios {
+        slipstream_scenarios::load(s).with_context(|| format!("scenario `{s}`"))?;
+    }
+    let variants = if args.estimators.is_empty() {
+        default_variants(loop_mode)
+    } else {
+        variants(&args.estimators)?
+    };
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(format!("runs/eval-{}", loop_mode.name())));
+    let recordings = out.join("mcap");
+    let plots = out.join("plots");
+    for dir in [&out, &recordings, &plots] {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    }
+    let learning = learning_card(args.models.as_deref())?;
+
+    let jobs: Vec<(String, VariantCode)> = scenarios
+        .iter()
+        .flat_map(|s| variants.iter().map(move |v| (s.clone(), *v)))
+        .collect();
+    let threads = if args.jobs == 0 {
+        std::thread::available_parallelism().map_or(1, |n| n.get())
+    } else {
+        args.jobs
+    }
+    .min(jobs.len());
+    let bar = ProgressBar::new(jobs.len() as u64);
+    bar.set_style(
+        ProgressStyle::with_template("{elapsed_precise} [{bar:32}] {pos}/{len} runs {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> "),
+    );
+    let started = std::time::Instant::now();
+    let next = AtomicUsize::new(0);
+    let stop = AtomicBool::new(false);
+    let results: Mutex<Vec<(usize, Result<EvalRow, String>)>> = Mutex::new(Vec::new());
+    std::thread::scope(|scope| {
+        for _ in 0..threads {
+            scope.spawn(|| {
+                while !stop.load(Ordering::Relaxed) {
+                    let i = next.fetch_add(1, Ordering::Relaxed);
+                    let Some((scenario, variant)) = jobs.get(i) else {
+                        break;
+                    };
+                    let result = one_run(scenario, *variant, loop_mode, &args, &recordings, &out)
+                        .map_err(|e| format!("{e:#}"));
+                    if let Err(e) = &result {
+                        bar.println(format!("error: {scenario}/{}: {e}", variant.name()));
+                        if e.contains("interrupted") {
+                            stop.store(true, Ordering::Relaxed);
+                        }
+                    }
+                    bar.set_message(format!("{scenario}/{}", variant.name()));
+                    bar.inc(1);
+                    results
+                        .lock()
+                        .unwrap_or_else(|e| e.into_inner())
+                        .push((i, result));
+                }
+            });
+        }
+    });
+    bar.finish_and_clear();
+    let mut results = results.into_inner().unwrap_or_else(|e| e.into_inner());
+    results.sort_by_key(|(i, _)| *i);
+    let (mut rows, mut errors) = (Vec::new(), Vec::new());
+    for (i, result) in results {
+        match result {
+            Ok(row) => rows.push(row),
+            Err(error) => errors.push(RunError {
+                scenario: jobs[i].0.clone(),
+                estimator: jobs[i].1.name().to_owned(),
+                error,
+            }),
+        }
+    }
+    if stop.load(Ordering::Relaxed) {
+        bail!("interrupted after {} of {} runs", rows.len(), jobs.len());
+    }
+
+    let report = Report {
+        loop_mode: loop_mode.name().to_owned(),
+        comparisons: comparisons(&rows, &scenarios, loop_mode),
+        scenarios,
+        estimators: variants.iter().map(|v| v.name().to_owned()).collect(),
+        rows,
+        errors,
+        learning,
+        wall_s: started.elapsed().as_secs_f64(),
+    };
+    std::fs::write(
+        out.join("report.json"),
+        serde_json::to_string_pretty(&report)? + "\n",
+    )
+    .context("writing report.json")?;
+    let figures = figures(&report, &out, &plots);
+    let markdown = markdown(&report, &figures);
+    std::fs::write(out.join("report.md"), &markdown).context("writing report.md")?;
+    crate::emit(&markdown)?;
+    eprintln!(
+        "{} runs in {:.1} s; report in {}",
+        report.rows.len(),
+        report.wall_s,
+        out.join("report.md").display()
+    );
+    if !report.errors.is_empty() {
+        bail!("{} of {} runs failed", report.errors.len(), jobs.len());
+    }
+    Ok(())
+}
+
+fn one_run(
+    scenario: &str,
+    variant: VariantCode,
+    loop_mode: LoopMode,
+    args: &EvalArgs,
+    recordings: &Path,
+    out: &Path,
+) -> Result<EvalRow> {
+    let spec = RunSpec {
+        scenario: scenario.to_owned(),
+        estimator: variant.name().to_owned(),
+        loop_mode: Some(loop_mode),
+        seed: None,
+        controller: slipstream_controller::ControllerProfile::DEFAULT
+            .name
+            .to_owned(),
+        models: args.models.clone(),
+        sort_window: args.sort_window,
+    };
+    let stem = Path::new(scenario)
+        .file_stem()
+        .map_or_else(|| scenario.to_owned(), |s| s.to_string_lossy().into_owned());
+    let mcap = recordings.join(format!("{stem}-{}.mcap", variant.name()));
+    let options = LaunchOptions {
+        mode: Mode::Lockstep,
+        trace: None,
+        record: Some(mcap.clone()),
+    };
+    let summary = slipstream_services::launch(&spec, &options)?;
+    let run = summary.run;
+    Ok(EvalRow {
+        scenario: run.scenario,
+        estimator: run.estimator,
+        rmse: run.rmse,
+        stop_distance_m: run.stop_distance_m,
+        stop_time_s: run.stop_time_s,
+        stopped: run.stopped,
+        wheel_locked: run.wheel_locked,
+        ticks: run.ticks,
+        mcap: mcap
+            .strip_prefix(out)
+            .unwrap_or(&mcap)
+            .display()
+            .to_string(),
+    })
+}
+
+/// The learning table of `card.json`: the models folder's, else the shipped one.
+fn learning_card(models: Option<&Path>) -> Result<serde_json::Value> {
+    let text = match models.map(|d| d.join("card.json")).filter(|p| p.is_file()) {
+        Some(path) => std::fs::read_to_string(&path)
+            .with_context(|| format!("cannot read {}", path.display()))?,
+        None => SHIPPED_CARD.to_owned(),
+    };
+    let card: serde_json::Value = serde_json::from_str(&text).context("reading card.json")?;
+    card.get("learning")
+        .cloned()
+        .ok_or_else(|| anyhow!("card.json has no `learning` table"))
+}
+
+fn row<'a>(rows: &'a [EvalRow], scenario: &str, variant: VariantCode) -> Option<&'a EvalRow> {
+    rows.iter()
+        .find(|r| r.scenario == scenario && r.estimator == variant.name())
+}
+
+/// The paper's claims (issue targets) where the variants they speak of were run.
+fn comparisons(rows: &[EvalRow], scenarios: &[String], loop_mode: LoopMode) -> Vec<Comparison> {
+    use VariantCode::*;
+    let mut out = Vec::new();
+    let mut claim = |text: &str, target: usize, holds: &dyn Fn(&str) -> Option<bool>| {
+        let judged: Vec<(&String, bool)> = scenarios
+            .iter()
+            .filter_map(|s| holds(s).map(|h| (s, h)))
+            .collect();
+        if judged.is_empty() {
+            return;
+        }
+        out.push(Comparison {
+            claim: text.to_owned(),
+            holds_in: judged.iter().filter(|(_, h)| *h).count(),
+            of: judged.len(),
+            target: target.min(judged.len()),
+            exceptions: judged
+                .iter()
+                .filter(|(_, h)| !*h)
+                .map(|(s, _)| (*s).clone())
+                .collect(),
+        });
+    };
+    let n = scenarios.len();
+    let scaled = |of_17: usize| (of_17 * n).div_ceil(17);
+    claim(
+        "kal has a lower RMSE than mlp-s and mlp-d",
+        scaled(12),
+        &|s| {
+            let (k, a, b) = (row(rows, s, Kal)?, row(rows, s, MlpS)?, row(rows, s, MlpD)?);
+            Some(k.rmse < a.rmse && k.rmse < b.rmse)
+        },
+    );
+    if loop_mode == LoopMode::Closed {
+        for v in [MlpS, MlpD, Kal] {
+            claim(
+                &format!("{} stops shorter than rls", v.name()),
+                scaled(14),
+                &|s| Some(row(rows, s, v)?.stop_distance_m < row(rows, s, Rls)?.stop_distance_m),
+            );
+        }
+        claim("kal stops within 5 % of gt", n, &|s| {
+            let (k, g) = (row(rows, s, Kal)?, row(rows, s, Gt)?);
+            Some(k.stop_distance_m <= 1.05 * g.stop_distance_m)
+        });
+    }
+    out
+}
+
+/// Draws the report's figures; returns (caption, file relative to the report) per figure.
+fn figures(report: &Report, out: &Path, plots: &Path) -> Vec<(String, String)> {
+    let mut figures = Vec::new();
+    let mut add = |caption: String, path: PathBuf, result: Result<()>| match result {
+        Ok(()) => figures.push((
+            caption,
+            path.strip_prefix(out)
+                .unwrap_or(&path)
+                .display()
+                .to_string(),
+        )),
+        Err(e) => eprintln!("warning: {}: {e:#}", path.display()),
+    };
+    let groups = report.scenarios.clone();
+    let series = |value: fn(&EvalRow) -> f64| -> Vec<(&str, Vec<f64>)> {
+        report
+            .estimators
+            .iter()
+            .map(|v| {
+                let values = groups
+                    .iter()
+                    .map(|s| {
+                        report
+                            .rows
+                            .iter()
+                            .find(|r| &r.scenario == s && &r.estimator == v)
+                            .map_or(f64::NAN, value)
+                    })
+                    .collect();
+                (v.as_str(), values)
+            })
+            .collect()
+    };
+    if report.loop_mode == "closed" {
+        let path = plots.join("stop-distance.svg");
+        let result = plot::grouped_bars(
+            &path,
+            "Stopping distance per scenario and estimator",
+            "distance [m]",
+            &groups,
+            &series(|r| r.stop_distance_m),
+        );
+        add("Stopping distance".to_owned(), path, result);
+    }
+    let path = plots.join("rmse.svg");
+    let result = plot::grouped_bars(
+        &path,
+        "RMSE of λ̂* per scenario and estimator",
+        "RMSE of λ̂*",
+        &groups,
+        &series(|r| r.rmse),
+    );
+    add("RMSE of λ̂*".to_owned(), path, result);
+
+    // Time responses (paper Fig. 5 and 7): each scenario's λ* and every variant's λ̂* and σ,
+    // from the recordings.
+    for scenario in &report.scenarios {
+        let runs: Vec<&EvalRow> = report
+            .rows
+            .iter()
+            .filter(|r| &r.scenario == scenario)
+            .collect();
+        let mut recordings = Vec::new();
+        for r in &runs {
+            match slipstream_replay::read(&out.join(&r.mcap)) {
+                Ok(rec) => recordings.push((r.estimator.as_str(), rec)),
+                Err(e) => eprintln!("warning: {e}"),
+            }
+        }
+        // λ* of the first run: the surfaces change by time or by position, so it differs
+        // between variants only in when a position-based change comes.
+        let Some((_, first)) = recordings.first() else {
+            continue;
+        };
+        let lines: Vec<plot::Line<'_>> = recordings
+            .iter()
+            .map(|(name, rec)| {
+                let mut line = plot::Line::of_estimates(name, &rec.estimates);
+                line.optimal_slip.resize(first.measurements.len(), f64::NAN);
+                line.sigma.resize(first.measurements.len(), f64::NAN);
+                line
+            })
+            .collect();
+        let stem = Path::new(scenario)
+            .file_stem()
+            .map_or_else(|| scenario.clone(), |s| s.to_string_lossy().into_owned());
+        let path = plots.join(format!("{stem}.svg"));
+        let result = plot::time_response(
+            &path,
+            &format!("{scenario} ({} loop): λ*, λ̂* and σ", report.loop_mode),
+            &first.times_s(),
+            &first.optimal_slip,
+            &lines,
+        );
+        add(format!("Time response, {scenario}"), path, result);
+    }
+    figures
+}
+
+fn markdown(report: &Report, figures: &[(String, String)]) -> String {
+    let mut md = String::new();
+    let _ = writeln!(
+        md,
+        "# slipstream evaluation — {} loop\n\n{} scenarios × {} estimators through the \
+         multi-process stack (lockstep), {} runs in {:.1} s.\n",
+        report.loop_mode,
+        report.scenarios.len(),
+        report.estimators.len(),
+        report.rows.len(),
+        report.wall_s
+    );
+    // Table 3: learning.
+    let _ = writeln!(md, "## Learning (Table 3): RMSE of λ* on the windows\n");
+    let _ = writeln!(
+        md,
+        "| network | train | validation | test | dry | wet | snow |"
+    );
+    let _ = writeln!(md, "|---|---|---|---|---|---|---|");
+    for n in report.learning.as_array().into_iter().flatten() {
+        let f = |k: &str| {
+            n.get(k)
+                .and_then(|v| v.as_f64())
+                .map_or("–".to_owned(), |v| format!("{v:.4}"))
+        };
+        let _ = writeln!(
+            md,
+            "| {} | {} | {} | {} | {} | {} | {} |",
+            n.get("network").and_then(|v| v.as_str()).unwrap_or("?"),
+            f("train"),
+            f("validation"),
+            f("test"),
+            f("dry"),
+            f("wet"),
+            f("snow")
+        );
+    }
+    let cell = |s: &str, v: &str, value: fn(&EvalRow) -> f64, digits: usize| {
+        report
+            .rows
+            .iter()
+            .find(|r| r.scenario == s && r.estimator == v)
+            .map_or("–".to_owned(), |r| format!("{:.*}", digits, value(r)))
+    };
+    let mut table = |title: &str, value: fn(&EvalRow) -> f64, digits: usize, best_low: bool| {
+        let _ = writeln!(md, "\n## {title}\n");
+        let _ = writeln!(md, "| scenario | {} |", report.estimators.join(" | "));
+        let _ = writeln!(md, "|---|{}", "---|".repeat(report.estimators.len()));
+        for s in &report.scenarios {
+            let values: Vec<Option<f64>> = report
+                .estimators
+                .iter()
+                .map(|v| {
+                    report
+                        .rows
+                        .iter()
+                        .find(|r| &r.scenario == s && &r.estimator == v)
+                        .map(value)
+                })
+                .collect();
+            // The best learned or baseline variant in bold (gt is the reference, not a rival).
+            let best = values
+                .iter()
+                .zip(&report.estimators)
+                .filter(|(_, v)| *v != "gt")
+                .filter_map(|(x, _)| *x)
+                .fold(None, |a: Option<f64>, b| match a {
+                    None => Some(b),
+                    Some(a) => Some(if best_low == (b < a) { b } else { a }),
+                });
+            let cells: Vec<String> = report
+                .estimators
+                .iter()
+                .map(|v| {
+                    let text = cell(s, v, value, digits);
+                    let this = report
+                        .rows
+                        .iter()
+                        .find(|r| &r.scenario == s && &r.estimator == v)
+                        .map(value);
+                    if v != "gt" && this.is_some() && this == best {
+                        format!("**{text}**")
+                    } else {
+                        text
+                    }
+                })
+                .collect();
+            let _ = writeln!(md, "| {s} | {} |", cells.join(" | "));
+        }
+    };
+    let number = if report.loop_mode == "closed" { 5 } else { 4 };
+    table(
+        &format!("RMSE of λ̂* against λ* (Table {number})"),
+        |r| r.rmse,
+        4,
+        true,
+    );
+    if report.loop_mode == "closed" {
+        table(
+            "Stopping distance [m] (Table 5)",
+            |r| r.stop_distance_m,
+            1,
+            true,
+        );
+        table("Stopping time [s] (Table 5)", |r| r.stop_time_s, 2, true);
+    }
+    if !report.comparisons.is_empty() {
+        let _ = writeln!(md, "\n## Against the paper's claims\n");
+        let _ = writeln!(md, "| claim | holds in | target | exceptions |");
+        let _ = writeln!(md, "|---|---|---|---|");
+        for c in &report.comparisons {
+            let _ = writeln!(
+                md,
+                "| {} | {} of {} {} | ≥ {} | {} |",
+                c.claim,
+                c.holds_in,
+                c.of,
+                if c.holds_in >= c.target { "✔" } else { "✘" },
+                c.target,
+                c.exceptions.join(", ")
+            );
+        }
+    }
+    if !report.errors.is_empty() {
+        let _ = writeln!(md, "\n## Failed runs\n");
+        for e in &report.errors {
+            let _ = writeln!(md, "- {}/{}: {}", e.scenario, e.estimator, e.error);
+        }
+    }
+    if !figures.is_empty() {
+        let _ = writeln!(md, "\n## Figures\n");
+        for (caption, path) in figures {
+            let _ = writeln!(md, "![{caption}]({path})\n");
+        }
+    }
+    md
+}

@@ -1,0 +1,140 @@
+//! `slipstream replay`: recorded streams through any estimator variants, offline.
+
+use crate::{emit, variant};
+use anyhow::{bail, Context, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use slipstream_replay::{replay_files, Progress, ReplayOptions};
+use slipstream_schemas::VariantCode;
+use std::path::PathBuf;
+
+#[derive(clap::Args)]
+pub struct ReplayArgs {
+    /// Recordings of `slipstream run` (MCAP).
+    #[arg(required = true, value_name = "FILE.mcap")]
+    files: Vec<PathBuf>,
+    /// Variants to replay, comma separated.
+    #[arg(long, value_delimiter = ',', default_value = "rls,mlp-s,mlp-d,kal")]
+    estimators: Vec<String>,
+    /// Print one JSON object instead of the table.
+    #[arg(long)]
+    json: bool,
+    /// Write each input again with `/replay/<variant>/estimate` added, as DIR/<name>.replay.mcap.
+    #[arg(long, value_name = "DIR")]
+    out: Option<PathBuf>,
+    /// Draw λ*, each λ̂* and σ over time, as DIR/<name>.svg.
+    #[arg(long, value_name = "DIR")]
+    plot: Option<PathBuf>,
+    /// Also check that the variant each file was recorded with reproduces its recorded
+    /// estimates bit for bit.
+    #[arg(long)]
+    verify: bool,
+    /// Worker threads (default: one per core).
+    #[arg(long, default_value_t = 0)]
+    threads: usize,
+}
+
+/// Parses a comma-separated list of variants, without repeats.
+pub fn variants(names: &[String]) -> Result<Vec<VariantCode>> {
+    let mut out: Vec<VariantCode> = Vec::new();
+    for name in names.iter().map(|n| n.trim()).filter(|n| !n.is_empty()) {
+        let v = variant(name)?;
+        if !out.contains(&v) {
+            out.push(v);
+        }
+    }
+    if out.is_empty() {
+        bail!("no estimator given");
+    }
+    Ok(out)
+}
+
+/// A progress bar over the ticks to replay, shown on a terminal only.
+struct Bar(ProgressBar);
+
+impl Progress for Bar {
+    fn add_work(&self, ticks: u64) {
+        self.0.inc_length(ticks);
+    }
+    fn advance(&self, ticks: u64) {
+        self.0.inc(ticks);
+    }
+    fn file_done(&self, file: &str) {
+        self.0.set_message(file.to_owned());
+    }
+}
+
+pub fn run(args: ReplayArgs) -> Result<()> {
+    let variants = variants(&args.estimators)?;
+    for dir in [&args.out, &args.plot].into_iter().flatten() {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    }
+    let bar = ProgressBar::new(0);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{elapsed_precise} [{bar:32}] {human_pos}/{human_len} ticks, {per_sec} {msg}",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar())
+        .progress_chars("=> "),
+    );
+    let options = ReplayOptions {
+        out: args.out.clone(),
+        plot: args.plot.clone(),
+        verify: args.verify,
+        threads: args.threads,
+    };
+    let started = std::time::Instant::now();
+    let report = replay_files(&args.files, &variants, &options, &Bar(bar.clone()));
+    bar.finish_and_clear();
+    let elapsed = started.elapsed().as_secs_f64();
+
+    if args.json {
+        emit(&(serde_json::to_string(&report)? + "\n"))?;
+    } else {
+        let mut text = format!(
+            "{:<40} {:<8} {:<9} {:>9} {:>8}\n",
+            "file", "scenario", "estimator", "rmse", "ticks"
+        );
+        for r in &report.rows {
+            text += &format!(
+                "{:<40} {:<8} {:<9} {:>9.4} {:>8}\n",
+                r.file, r.scenario, r.estimator, r.rmse, r.ticks
+            );
+        }
+        for v in &report.verified {
+            text += &format!(
+                "verify {}: `{}` {} over {} estimates\n",
+                v.file,
+                v.estimator,
+                if v.identical {
+                    "reproduced bit for bit"
+                } else {
+                    "DIFFERS"
+                },
+                v.compared
+            );
+        }
+        let ticks: u64 = report.rows.iter().map(|r| r.ticks).sum();
+        text += &format!(
+            "{} files, {} rows, {ticks} estimator ticks in {elapsed:.2} s\n",
+            args.files.len(),
+            report.rows.len()
+        );
+        emit(&text)?;
+    }
+    for e in &report.errors {
+        eprintln!("error: {}", e.error);
+    }
+    if !report.errors.is_empty() {
+        bail!(
+            "{} of {} files could not be replayed in full",
+            report
+                .errors
+                .iter()
+                .map(|e| &e.file)
+                .collect::<std::collections::BTreeSet<_>>()
+                .len(),
+            args.files.len()
+        );
+    }
+    Ok(())
+}
