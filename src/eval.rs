@@ -411,19 +411,17 @@ fn figures(report: &Report, out: &Path, plots: &Path) -> Vec<(String, String)> {
                 Err(e) => eprintln!("warning: {e}"),
             }
         }
-        // λ* of the first run: the surfaces change by time or by position, so it differs
-        // between variants only in when a position-based change comes.
-        let Some((_, first)) = recordings.first() else {
+        // λ* of the longest run, which covers the others' time: where the surfaces change by
+        // position, the change comes at a different time in each run.
+        let Some((_, longest)) = recordings
+            .iter()
+            .max_by_key(|(_, rec)| rec.measurements.len())
+        else {
             continue;
         };
         let lines: Vec<plot::Line<'_>> = recordings
             .iter()
-            .map(|(name, rec)| {
-                let mut line = plot::Line::of_estimates(name, &rec.estimates);
-                line.optimal_slip.resize(first.measurements.len(), f64::NAN);
-                line.sigma.resize(first.measurements.len(), f64::NAN);
-                line
-            })
+            .map(|(name, rec)| plot::Line::of_estimates(name, &rec.estimates))
             .collect();
         let stem = Path::new(scenario)
             .file_stem()
@@ -432,8 +430,8 @@ fn figures(report: &Report, out: &Path, plots: &Path) -> Vec<(String, String)> {
         let result = plot::time_response(
             &path,
             &format!("{scenario} ({} loop): λ*, λ̂* and σ", report.loop_mode),
-            &first.times_s(),
-            &first.optimal_slip,
+            &longest.times_s(),
+            &longest.optimal_slip,
             &lines,
         );
         add(format!("Time response, {scenario}"), path, result);

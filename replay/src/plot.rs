@@ -13,6 +13,8 @@ const MAX_POINTS: usize = 2500;
 #[derive(Debug, Clone)]
 pub struct Line<'a> {
     pub name: &'a str,
+    /// Time of each value [s].
+    pub t_s: Vec<f64>,
     pub optimal_slip: Vec<f64>,
     pub sigma: Vec<f64>,
 }
@@ -21,6 +23,7 @@ impl<'a> Line<'a> {
     pub fn of_estimates(name: &'a str, estimates: &[Estimate]) -> Self {
         Self {
             name,
+            t_s: estimates.iter().map(|e| e.t_ns as f64 * 1e-9).collect(),
             optimal_slip: estimates.iter().map(|e| e.optimal_slip).collect(),
             sigma: estimates.iter().map(|e| e.sigma).collect(),
         }
@@ -73,7 +76,7 @@ where
         .map_err(plot_error)
 }
 
-/// λ* and each line's λ̂* over time above, σ of the lines that have one below.
+/// λ* (at times `t_s`) and each line's λ̂* over time above, σ of the lines that have one below.
 pub fn time_response(
     path: &Path,
     title: &str,
@@ -84,7 +87,11 @@ pub fn time_response(
     let root = SVGBackend::new(path, (1100, 720)).into_drawing_area();
     root.fill(&WHITE).map_err(plot_error)?;
     let (upper, lower) = root.split_vertically(470);
-    let t_end = t_s.last().copied().unwrap_or(1.0).max(1e-3);
+    let t_end = lines
+        .iter()
+        .filter_map(|l| l.t_s.last())
+        .chain(t_s.last())
+        .fold(1e-3f64, |a, b| a.max(*b));
     let y_max = truth
         .iter()
         .chain(lines.iter().flat_map(|l| l.optimal_slip.iter()))
@@ -111,7 +118,7 @@ pub fn time_response(
         let c = colour(i);
         chart
             .draw_series(LineSeries::new(
-                finite_points(t_s, &line.optimal_slip),
+                finite_points(&line.t_s, &line.optimal_slip),
                 c.stroke_width(2),
             ))
             .map_err(plot_error)?
@@ -159,7 +166,7 @@ pub fn time_response(
         let c = colour(*i);
         chart
             .draw_series(LineSeries::new(
-                finite_points(t_s, &line.sigma),
+                finite_points(&line.t_s, &line.sigma),
                 c.stroke_width(2),
             ))
             .map_err(plot_error)?
