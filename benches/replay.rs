@@ -12,10 +12,16 @@ use std::time::Instant;
 fn main() {
     let spec = RunSpec::from_args(&["--scenario".into(), "sws".into()]).unwrap();
     let config = spec.run_config().unwrap();
-    let path = std::env::temp_dir().join(format!("slipstream-bench-replay-{}.mcap", std::process::id()));
-    let mut recorder =
-        slipstream_recorder::Recorder::create(&path, &manifest(&spec, &config, Mode::Lockstep, 0), 0)
-            .unwrap();
+    let path = std::env::temp_dir().join(format!(
+        "slipstream-bench-replay-{}.mcap",
+        std::process::id()
+    ));
+    let mut recorder = slipstream_recorder::Recorder::create(
+        &path,
+        &manifest(&spec, &config, Mode::Lockstep, 0),
+        0,
+    )
+    .unwrap();
     slipstream_sim::run_with(&config, |r| {
         let t = r.measurement.t_ns;
         recorder.record(&r.truth, t, 0).unwrap();
@@ -64,7 +70,10 @@ fn main() {
         vec![MlpD, Kal],
         EstimatorConfig::available().to_vec(),
     ];
-    println!("{:<34} {:>10} {:>14} {:>16}", "variants (one thread)", "ms", "ticks/s", "variant-ticks/s");
+    println!(
+        "{:<34} {:>10} {:>14} {:>16}",
+        "variants (one thread)", "ms", "ticks/s", "variant-ticks/s"
+    );
     for group in groups {
         let (ticks, s) = best_of(
             3,

@@ -27,7 +27,7 @@ mod parse;
 
 pub use parse::parse;
 
-use slipstream_plant::{PlantConfig, Runway, SensorNoise, Vehicle};
+use slipstream_plant::{PlantConfig, Runway, SensorFault, SensorNoise, Vehicle};
 use slipstream_schemas::LoopMode;
 
 /// A scenario ready to run.
@@ -53,6 +53,8 @@ pub struct Scenario {
     /// Open-loop torque as a fraction of the largest steady torque on the initial surface.
     pub open_loop_torque_fraction: f64,
     pub runway: Runway,
+    /// Faults injected into the measurements (`[[sensor_faults]]`; none in the suite).
+    pub faults: Vec<SensorFault>,
 }
 
 impl Scenario {
@@ -69,6 +71,7 @@ impl Scenario {
             time_limit_s: self.time_limit_s,
             noise: self.noise,
             seed,
+            faults: self.faults.clone(),
         }
     }
 

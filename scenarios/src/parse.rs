@@ -2,7 +2,10 @@
 
 use crate::{Scenario, ScenarioError, VEHICLES_TOML};
 use serde::Deserialize;
-use slipstream_plant::{Basis, Friction, Runway, RunwayError, Segment, SensorNoise, Vehicle};
+use slipstream_plant::{
+    Basis, FaultKind, Friction, Runway, RunwayError, Segment, SensorFault, SensorNoise, Signal,
+    Vehicle,
+};
 use slipstream_schemas::{LoopMode, SurfaceCode};
 use std::collections::BTreeMap;
 use std::ops::Range;
@@ -24,6 +27,18 @@ struct RawScenario {
     noise: Option<RawNoise>,
     open_loop_torque_fraction: Option<Spanned<f64>>,
     segments: Spanned<Vec<Spanned<RawSegment>>>,
+    #[serde(default)]
+    sensor_faults: Vec<Spanned<RawFault>>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawFault {
+    kind: Spanned<String>,
+    signal: Option<Spanned<String>>,
+    start_s: Spanned<f64>,
+    end_s: Spanned<f64>,
+    offset: Option<Spanned<f64>>,
 }
 
 #[derive(Deserialize)]
@@ -248,6 +263,11 @@ pub fn parse(file: &str, text: &str) -> Result<Scenario, ScenarioError> {
     };
 
     let runway = parse_runway(&src, &raw.segments)?;
+    let faults = raw
+        .sensor_faults
+        .iter()
+        .map(|f| parse_fault(&src, f.get_ref()))
+        .collect::<Result<Vec<_>, _>>()?;
 
     Ok(Scenario {
         name: raw.name.get_ref().clone(),
@@ -264,6 +284,72 @@ pub fn parse(file: &str, text: &str) -> Result<Scenario, ScenarioError> {
         loop_mode,
         open_loop_torque_fraction,
         runway,
+        faults,
+    })
+}
+
+fn parse_fault(src: &Source<'_>, raw: &RawFault) -> Result<SensorFault, ScenarioError> {
+    let kind = match raw.kind.get_ref().as_str() {
+        "nan" => FaultKind::Nan,
+        "inf" => FaultKind::Infinite { positive: true },
+        "-inf" => FaultKind::Infinite { positive: false },
+        "zero" => FaultKind::Zero,
+        "negative" => FaultKind::Negative,
+        "frozen" => FaultKind::Frozen,
+        "offset" => {
+            let offset = raw.offset.as_ref().ok_or_else(|| {
+                src.at(
+                    &raw.kind,
+                    "an `offset` fault needs `offset = …` (the jump)".to_owned(),
+                )
+            })?;
+            let v = *offset.get_ref();
+            if !v.is_finite() {
+                return Err(src.at(offset, format!("offset must be finite, got {v}")));
+            }
+            FaultKind::Offset(v)
+        }
+        other => {
+            return Err(src.at(
+                &raw.kind,
+                format!("unknown fault `{other}`; valid: {}", FaultKind::NAMES),
+            ))
+        }
+    };
+    let signal = match (&raw.signal, kind) {
+        (None, FaultKind::Frozen) => Signal::Speed,
+        (None, _) => {
+            return Err(src.at(
+                &raw.kind,
+                format!("this fault needs `signal = …`, one of {}", Signal::NAMES),
+            ))
+        }
+        (Some(name), _) => Signal::from_name(name.get_ref()).ok_or_else(|| {
+            src.at(
+                name,
+                format!(
+                    "unknown signal `{}`; valid: {}",
+                    name.get_ref(),
+                    Signal::NAMES
+                ),
+            )
+        })?,
+    };
+    let (start, end) = (*raw.start_s.get_ref(), *raw.end_s.get_ref());
+    if !(start.is_finite() && start >= 0.0) {
+        return Err(src.at(&raw.start_s, format!("start must be ≥ 0, got {start}")));
+    }
+    if !(end.is_finite() && end > start) {
+        return Err(src.at(
+            &raw.end_s,
+            format!("end must be after the start ({start}), got {end}"),
+        ));
+    }
+    Ok(SensorFault {
+        kind,
+        signal,
+        start_s: start,
+        end_s: end,
     })
 }
 

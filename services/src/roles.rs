@@ -238,11 +238,14 @@ pub fn estimator(args: &ServiceArgs) -> Result<()> {
     let truths = stack.subscriber::<Truth>()?;
     let measurements = stack.subscriber::<Measurement>()?;
     let estimates = stack.publisher::<Estimate>()?;
+    let logs = stack.publisher::<Log>()?;
     let wake_controller = stack.notifier(Wake::Controller)?;
     if args.mode == Mode::Realtime {
         realtime_scheduling("estimator");
     }
     let mut truth = VecDeque::<Truth>::new();
+    // The fault of the measurements being rejected now, and since when.
+    let mut rejecting: Option<(slipstream_plant::MeasurementFault, u64)> = None;
     loop {
         while let Some(m) = measurements.receive().context("receiving measurements")? {
             let m = *m.payload();
@@ -260,6 +263,25 @@ pub fn estimator(args: &ServiceArgs) -> Result<()> {
             let started = Instant::now();
             let mut estimate = estimator.step(&m, optimal);
             estimate.compute_ns = started.elapsed().as_nanos() as u64;
+            match (estimator.measurement_fault(), rejecting) {
+                (Some(fault), None) => {
+                    let text = format!("measurement rejected: {fault}; holding the last estimate");
+                    log(&logs, m.tick, LogLevel::Warn, Role::Estimator, &text);
+                    rejecting = Some((fault, m.tick));
+                }
+                (Some(fault), Some((was, since))) if fault != was => {
+                    let text = format!("measurement rejected: {fault} (since tick {since}: {was})");
+                    log(&logs, m.tick, LogLevel::Warn, Role::Estimator, &text);
+                    rejecting = Some((fault, since));
+                }
+                (None, Some((_, since))) => {
+                    let text =
+                        format!("measurements valid again after {} rejected", m.tick - since);
+                    log(&logs, m.tick, LogLevel::Info, Role::Estimator, &text);
+                    rejecting = None;
+                }
+                _ => {}
+            }
             estimates
                 .send_copy(estimate)
                 .context("publishing the estimate")?;

@@ -2,6 +2,7 @@
 //! output saturation and an actuator lag, or a constant torque in open loop. When the estimate
 //! is stale or invalid it tracks a conservative set point instead and says so.
 
+use slipstream_plant::{MeasurementGuard, Vehicle};
 use slipstream_schemas::{Command, Estimate, LoopMode, Measurement};
 
 /// Length of one tick [s].
@@ -83,6 +84,9 @@ pub struct ControllerConfig {
     pub wheel_radius_m: f64,
     /// Torque of a normalised output of 1: the brake's capacity [N·m].
     pub max_torque_nm: f64,
+    /// The vehicle, for the plausibility check of measurements ([`MeasurementGuard`]); without
+    /// it only non-finite readings and a speed ≤ 0 are caught.
+    pub vehicle: Option<Vehicle>,
 }
 
 impl ControllerConfig {
@@ -99,6 +103,7 @@ impl ControllerConfig {
             max_estimate_age_ticks: Self::DEFAULT_MAX_ESTIMATE_AGE_TICKS,
             wheel_radius_m,
             max_torque_nm,
+            vehicle: None,
         }
     }
 
@@ -161,6 +166,7 @@ pub struct SlipController {
     torque_nm: f64,
     actuator_alpha: f64,
     in_fallback: bool,
+    guard: Option<MeasurementGuard>,
 }
 
 impl SlipController {
@@ -222,8 +228,14 @@ impl SlipController {
             integrator: 0.0,
             torque_nm: 0.0,
             in_fallback: false,
+            guard: config
+                .vehicle
+                .map(|v| MeasurementGuard::new(&v, Self::MIN_SPEED_MPS)),
         })
     }
+
+    /// Below this ground speed the measured slip means nothing.
+    pub const MIN_SPEED_MPS: f64 = 1.0;
 
     pub fn config(&self) -> &ControllerConfig {
         &self.config
@@ -239,7 +251,11 @@ impl SlipController {
         let p = self.config.profile;
         let slip = 1.0
             - self.config.wheel_radius_m * measurement.wheel_speed_radps / measurement.speed_mps;
-        let slip_ok = slip.is_finite() && measurement.speed_mps > 0.0;
+        let plausible = self
+            .guard
+            .as_mut()
+            .is_none_or(|g| g.check(measurement).is_ok());
+        let slip_ok = plausible && slip.is_finite() && measurement.speed_mps > 0.0;
 
         let mut set_point = self.config.fallback_slip;
         let mut fallback = None;

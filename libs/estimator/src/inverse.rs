@@ -1,7 +1,7 @@
 //! Inverse model: (λ̂, μ̂) from measured speeds and torque (SPEC §6).
 
 use crate::filters::BandLimitedDifferentiator;
-use slipstream_plant::{Vehicle, TICK_S};
+use slipstream_plant::{MeasurementFault, MeasurementGuard, Vehicle, TICK_S};
 use slipstream_schemas::Measurement;
 
 /// Settings of the inverse model.
@@ -62,6 +62,8 @@ pub struct InverseModel {
     torque: BandLimitedDifferentiator,
     slip: BandLimitedDifferentiator,
     last: SlipFriction,
+    guard: MeasurementGuard,
+    fault: Option<MeasurementFault>,
 }
 
 impl InverseModel {
@@ -79,22 +81,27 @@ impl InverseModel {
                 friction: 0.0,
                 valid: false,
             },
+            guard: MeasurementGuard::new(&vehicle, config.min_speed_mps),
+            fault: None,
         }
+    }
+
+    /// Why the last measurement was rejected, if it was.
+    pub fn fault(&self) -> Option<MeasurementFault> {
+        self.fault
     }
 
     pub fn vehicle(&self) -> &Vehicle {
         &self.vehicle
     }
 
-    /// Feeds tick k's measurement. An invalid measurement leaves the filters untouched and
-    /// returns the last pair flagged invalid.
+    /// Feeds tick k's measurement. One that fails the [`MeasurementGuard`] (non-finite, too
+    /// slow, implausible, frozen, jumped) leaves the filters untouched and returns the last
+    /// pair flagged invalid; [`InverseModel::fault`] says why.
     #[inline]
     pub fn update(&mut self, m: &Measurement) -> SlipFriction {
-        let usable = m.speed_mps.is_finite()
-            && m.wheel_speed_radps.is_finite()
-            && m.torque_nm.is_finite()
-            && m.speed_mps >= self.config.min_speed_mps;
-        if !usable {
+        self.fault = self.guard.check(m).err();
+        if self.fault.is_some() {
             self.last.valid = false;
             return self.last;
         }
@@ -126,6 +133,8 @@ impl InverseModel {
         self.wheel_speed.reset();
         self.torque.reset();
         self.slip.reset();
+        self.guard.reset();
+        self.fault = None;
         self.last = SlipFriction {
             slip: 0.0,
             friction: 0.0,

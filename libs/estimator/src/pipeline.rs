@@ -40,6 +40,12 @@ impl Estimator {
         self.core.variant()
     }
 
+    /// Why the last measurement was rejected, if it was (the estimate then holds or is
+    /// flagged invalid).
+    pub fn measurement_fault(&self) -> Option<slipstream_plant::MeasurementFault> {
+        self.inverse.fault()
+    }
+
     /// Tick k: measurement k in, estimate k out. `true_optimal_slip` is the plant's λ* for the
     /// `gt` variant (NaN where unknown). `compute_ns` is left 0: the caller owns the clock.
     #[inline]

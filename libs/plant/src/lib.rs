@@ -3,11 +3,13 @@
 //!
 //! Pure library: time comes in as ticks, randomness from a seeded generator, no I/O.
 
+pub mod faults;
 pub mod friction;
 mod plant;
 mod runway;
 mod vehicle;
 
+pub use faults::{FaultKind, MeasurementFault, MeasurementGuard, SensorFault, Signal};
 pub use friction::{Friction, FrictionError, Optimum};
 pub use plant::{Plant, PlantConfig, PlantError, PlantStatus, SensorNoise, Tick, TICK_NS, TICK_S};
 pub use runway::{Basis, Runway, RunwayError, Segment};

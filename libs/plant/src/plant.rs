@@ -1,5 +1,6 @@
 //! The quarter-car plant (paper eq. 1–3) integrated tick by tick.
 
+use crate::faults::{FaultInjector, SensorFault};
 use crate::{Friction, Runway, Vehicle};
 use rand::{rngs::StdRng, SeedableRng};
 use rand_distr::{Distribution, Normal};
@@ -54,6 +55,8 @@ pub struct PlantConfig {
     pub noise: SensorNoise,
     /// Seed of the sensor noise.
     pub seed: u64,
+    /// Faults injected into the measurements (none in the suite).
+    pub faults: Vec<SensorFault>,
 }
 
 /// A configuration the plant cannot run.
@@ -107,6 +110,7 @@ pub struct Plant {
     rng: StdRng,
     speed_noise: Normal<f64>,
     wheel_noise: Normal<f64>,
+    injector: FaultInjector,
 }
 
 impl Plant {
@@ -137,6 +141,7 @@ impl Plant {
             speed_mps: initial,
             wheel_speed_radps: config.vehicle.rolling_wheel_speed(initial),
         };
+        let injector = FaultInjector::new(config.faults.clone());
         Ok(Self {
             rng: StdRng::seed_from_u64(config.seed),
             config,
@@ -147,6 +152,7 @@ impl Plant {
             segment_hint: 0,
             speed_noise,
             wheel_noise,
+            injector,
         })
     }
 
@@ -204,6 +210,7 @@ impl Plant {
             wheel_speed_radps: wheel_speed_radps + self.wheel_noise.sample(&mut self.rng),
             torque_nm: self.torque_nm,
         };
+        let measurement = self.injector.apply(t_s, measurement);
         Tick { measurement, truth }
     }
 
@@ -322,6 +329,7 @@ mod tests {
             time_limit_s: 120.0,
             noise: SensorNoise::NONE,
             seed: 1,
+            faults: Vec::new(),
         }
     }
 

@@ -53,6 +53,7 @@ impl RunConfig {
             }
         };
         config.profile = self.controller_profile;
+        config.vehicle = Some(*vehicle);
         config
     }
 }
