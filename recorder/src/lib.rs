@@ -3,7 +3,7 @@
 //! A sample's message is the CDR header followed by the sample's raw bytes — no per-field
 //! encoding — except `/stack/log`, which is written as `rcl_interfaces/msg/Log` so that
 //! Foxglove's Log panel and rerun's TextLog show it. Chunks are zstd-compressed (no worker
-//! threads) and closed at least every second, so a killed recorder loses at most the last one.
+//! threads) and closed every 250 ms, so a killed recorder loses at most the last quarter second.
 
 mod log;
 
@@ -21,8 +21,8 @@ use std::time::{Duration, Instant};
 /// The recorded topics, in a fixed order (index = position in the counts).
 pub use slipstream_schemas::TOPICS;
 
-/// Chunks are closed at least this often.
-pub const CHUNK_PERIOD: Duration = Duration::from_secs(1);
+/// Chunks are closed at least this often: what a killed recorder can lose.
+pub const CHUNK_PERIOD: Duration = Duration::from_millis(250);
 
 /// Why recording failed.
 #[derive(Debug, thiserror::Error)]
@@ -183,12 +183,74 @@ pub enum InspectError {
     NoSummary { path: String },
 }
 
-/// The file's name for messages and its bytes.
+/// The largest uncompressed chunk a reader here accepts. The recorder writes 4 MiB chunks;
+/// other writers use less. A damaged size field would otherwise make the MCAP reader try to
+/// allocate it (exabytes) and abort the process.
+pub const MAX_CHUNK_BYTES: u64 = 256 << 20;
+
+/// Refuses a file with a damaged chunk before the MCAP reader decompresses it: a size field
+/// beyond [`MAX_CHUNK_BYTES`] (or 1024× the compressed size), or zstd content that does not
+/// decompress to its stated size and CRC, or records inside that do not parse. The MCAP reader
+/// trusts what it decompresses: a garbage record length inside a damaged chunk makes it
+/// allocate that much and abort the process. Reading stops quietly at the first record that does not parse (the readers after
+/// it report that themselves). Each chunk is decompressed once more here.
+pub fn check_chunk_sizes(bytes: &[u8]) -> Result<(), String> {
+    let options = mcap::read::Options::IgnoreEndMagic.into();
+    let Ok(reader) = mcap::read::LinearReader::new_with_options(bytes, options) else {
+        return Ok(());
+    };
+    for (index, record) in reader.enumerate() {
+        let (header, data) = match record {
+            Ok(mcap::records::Record::Chunk { header, data }) => (header, data),
+            Ok(_) => continue,
+            Err(_) => break,
+        };
+        let limit = MAX_CHUNK_BYTES.min((data.len() as u64).saturating_mul(1024) + 4096);
+        if header.uncompressed_size > limit {
+            return Err(format!(
+                "record {index}: a chunk claims {} bytes uncompressed from {} compressed (damaged size field?)",
+                header.uncompressed_size,
+                data.len()
+            ));
+        }
+        let content = match header.compression.as_str() {
+            "zstd" => zstd::bulk::decompress(&data, header.uncompressed_size as usize)
+                .map_err(|e| format!("record {index}: a chunk does not decompress: {e}"))?,
+            "" => data.to_vec(),
+            _ => continue,
+        };
+        if content.len() as u64 != header.uncompressed_size {
+            return Err(format!(
+                "record {index}: a chunk decompresses to {} bytes, not the {} it states",
+                content.len(),
+                header.uncompressed_size
+            ));
+        }
+        if header.uncompressed_crc != 0 && crc32fast::hash(&content) != header.uncompressed_crc {
+            return Err(format!("record {index}: a chunk fails its CRC"));
+        }
+        // Without a CRC (or in spite of it), every record inside must parse within the chunk.
+        for inner in mcap::read::LinearReader::sans_magic(&content) {
+            if let Err(e) = inner {
+                return Err(format!(
+                    "record {index}: a chunk holds a damaged record: {e}"
+                ));
+            }
+        }
+    }
+    Ok(())
+}
+
+/// The file's name for messages and its bytes, refused if a chunk size is implausible.
 fn read_recording(path: &Path) -> Result<(String, Vec<u8>), InspectError> {
     let name = path.display().to_string();
     let bytes = std::fs::read(path).map_err(|source| InspectError::Read {
         path: name.clone(),
         source,
+    })?;
+    check_chunk_sizes(&bytes).map_err(|reason| InspectError::Format {
+        path: name.clone(),
+        reason,
     })?;
     Ok((name, bytes))
 }

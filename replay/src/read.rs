@@ -99,6 +99,10 @@ pub fn parse(path: &Path, bytes: Vec<u8>) -> Result<Recording, ReadError> {
         path: name.clone(),
         reason: e.to_string(),
     };
+    slipstream_recorder::check_chunk_sizes(&bytes).map_err(|reason| ReadError::Corrupt {
+        path: name.clone(),
+        reason,
+    })?;
 
     let manifest = manifest(&bytes)
         .map_err(corrupt)?

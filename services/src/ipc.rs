@@ -72,11 +72,15 @@ impl Stack {
             .config(&config)
             .create::<Ipc>()
             .map_err(|e| anyhow!("cannot create the iceoryx2 node of `{role}`: {e:?}"))?;
-        Ok(Self {
+        let stack = Self {
             node,
             namespace: namespace.to_owned(),
             backpressure: BackpressureStrategy::RetryUntilDelivered,
-        })
+        };
+        // iceoryx2 installs its SIGTERM/SIGINT handlers on the first look at the flag; until
+        // then a SIGTERM kills the process outright instead of stopping it cleanly.
+        let _ = stack.termination_requested();
+        Ok(stack)
     }
 
     fn service_name(&self, topic: &str) -> Result<ServiceName> {

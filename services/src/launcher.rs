@@ -81,6 +81,9 @@ fn service_binary(role: Role) -> Result<PathBuf> {
 
 fn describe(status: std::process::ExitStatus) -> String {
     match (status.code(), status.signal()) {
+        (Some(code), _) if code == i32::from(crate::roles::TERMINATED_EXIT_CODE) => {
+            format!("was stopped by SIGTERM or SIGINT (exit code {code})")
+        }
         (Some(code), _) => format!("exited with code {code}"),
         (None, Some(signal)) => format!("was killed by signal {signal} ({})", signal_name(signal)),
         _ => "ended".to_owned(),

@@ -164,7 +164,7 @@ pub fn plant(args: &ServiceArgs) -> Result<()> {
                 }
                 wake_me.wait(Duration::ZERO, deadline - now)?;
             } else if !wake_me.wait(spin(args.mode), IDLE)? && stack.termination_requested() {
-                return Ok(());
+                return Err(Terminated.into());
             }
         }
         let latency = sent.elapsed();
@@ -221,7 +221,7 @@ pub fn plant(args: &ServiceArgs) -> Result<()> {
             }
         }
         if k % 256 == 0 && stack.termination_requested() {
-            return Ok(());
+            return Err(Terminated.into());
         }
     }
 }
@@ -246,6 +246,7 @@ pub fn estimator(args: &ServiceArgs) -> Result<()> {
     let mut truth = VecDeque::<Truth>::new();
     // The fault of the measurements being rejected now, and since when.
     let mut rejecting: Option<(slipstream_plant::MeasurementFault, u64)> = None;
+    let mut loops: u32 = 0;
     loop {
         while let Some(m) = measurements.receive().context("receiving measurements")? {
             let m = *m.payload();
@@ -287,8 +288,11 @@ pub fn estimator(args: &ServiceArgs) -> Result<()> {
                 .context("publishing the estimate")?;
             wake_controller.notify().context("waking the controller")?;
         }
-        if !wake_me.wait(spin(args.mode), IDLE)? && stack.termination_requested() {
-            return Ok(());
+        let woke = wake_me.wait(spin(args.mode), IDLE)?;
+        // In lockstep a wake-up comes every tick: look at the flag now and then regardless.
+        loops = loops.wrapping_add(1);
+        if (!woke || loops % 64 == 0) && stack.termination_requested() {
+            return Err(Terminated.into());
         }
     }
 }
@@ -308,6 +312,7 @@ pub fn controller(args: &ServiceArgs) -> Result<()> {
     let wake_plant = stack.notifier(Wake::Plant)?;
     let wake_observer = stack.notifier(Wake::Observer)?;
     let realtime = args.mode == Mode::Realtime;
+    let mut loops: u32 = 0;
     if realtime {
         realtime_scheduling("controller");
     }
@@ -363,20 +368,28 @@ pub fn controller(args: &ServiceArgs) -> Result<()> {
             }
         }
         let timeout = wait_until.map_or(IDLE, |t| t.saturating_duration_since(Instant::now()));
-        if !wake_me.wait(
+        let woke = wake_me.wait(
             if wait_until.is_some() {
                 Duration::ZERO
             } else {
                 spin(args.mode)
             },
             timeout,
-        )? && wait_until.is_none()
-            && stack.termination_requested()
-        {
-            return Ok(());
+        )?;
+        loops = loops.wrapping_add(1);
+        if ((!woke && wait_until.is_none()) || loops % 64 == 0) && stack.termination_requested() {
+            return Err(Terminated.into());
         }
     }
 }
+
+/// A service stopped by SIGTERM or SIGINT before its work was done.
+#[derive(Debug, thiserror::Error)]
+#[error("stopped by a signal")]
+pub struct Terminated;
+
+/// Exit code of a service stopped by a signal (128 + SIGTERM, as a shell reports it).
+pub const TERMINATED_EXIT_CODE: u8 = 143;
 
 /// Entry point of a service binary.
 pub fn main(role: Role) -> std::process::ExitCode {
@@ -392,6 +405,7 @@ pub fn main(role: Role) -> std::process::ExitCode {
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) if e.is::<Terminated>() => std::process::ExitCode::from(TERMINATED_EXIT_CODE),
         Err(e) => {
             eprintln!("slipstream-{role}: error: {e:#}");
             std::process::ExitCode::FAILURE

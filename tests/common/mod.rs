@@ -1,0 +1,154 @@
+//! Helpers of the process-level tests: processes, shared-memory files, waiting.
+
+#![allow(dead_code)]
+
+use std::path::Path;
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+/// Files iceoryx2 keeps per node and service (the global management segment stays).
+pub fn iceoryx_files() -> usize {
+    let count = |dir: &Path| walk(dir);
+    count(Path::new("/tmp/iceoryx2"))
+        + std::fs::read_dir("/dev/shm").map_or(0, |d| {
+            d.filter_map(|e| e.ok())
+                .filter(|e| !e.file_name().to_string_lossy().ends_with("global_mgmt"))
+                .count()
+        })
+}
+
+/// The same files by name, for a failure message.
+pub fn iceoryx_listing() -> Vec<String> {
+    let mut names = Vec::new();
+    list(Path::new("/tmp/iceoryx2"), &mut names);
+    list(Path::new("/dev/shm"), &mut names);
+    names
+}
+
+pub fn list(dir: &Path, names: &mut Vec<String>) {
+    for entry in std::fs::read_dir(dir).into_iter().flatten().flatten() {
+        if entry.path().is_dir() {
+            list(&entry.path(), names);
+        } else {
+            names.push(entry.path().display().to_string());
+        }
+    }
+}
+
+pub fn walk(dir: &Path) -> usize {
+    std::fs::read_dir(dir).map_or(0, |entries| {
+        entries
+            .filter_map(|e| e.ok())
+            .map(|e| {
+                if e.path().is_dir() {
+                    walk(&e.path())
+                } else {
+                    1
+                }
+            })
+            .sum()
+    })
+}
+
+/// Live processes as (pid, parent pid, program name as `ps -f` shows it).
+pub fn processes() -> Vec<(u32, u32, String)> {
+    let mut found = Vec::new();
+    for entry in std::fs::read_dir("/proc").unwrap().filter_map(|e| e.ok()) {
+        let Ok(pid) = entry.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        let (Ok(stat), Ok(cmdline)) = (
+            std::fs::read_to_string(format!("/proc/{pid}/stat")),
+            std::fs::read(format!("/proc/{pid}/cmdline")),
+        ) else {
+            continue;
+        };
+        // pid (comm) state ppid …
+        let Some((_, rest)) = stat.rsplit_once(") ") else {
+            continue;
+        };
+        let mut fields = rest.split_whitespace();
+        let (state, ppid) = (
+            fields.next(),
+            fields.next().and_then(|p| p.parse::<u32>().ok()),
+        );
+        let program = cmdline.split(|b| *b == 0).next().map(|a| {
+            String::from_utf8_lossy(a)
+                .rsplit('/')
+                .next()
+                .unwrap_or("")
+                .to_owned()
+        });
+        if let (Some(state), Some(ppid), Some(program)) = (state, ppid, program) {
+            if state != "Z" {
+                found.push((pid, ppid, program));
+            }
+        }
+    }
+    found
+}
+
+/// Processes whose parent is `pid`, with their program name.
+pub fn children_of(pid: u32) -> Vec<(u32, String)> {
+    processes()
+        .into_iter()
+        .filter(|(_, ppid, _)| *ppid == pid)
+        .map(|(p, _, n)| (p, n))
+        .collect()
+}
+
+pub fn service_processes() -> Vec<(u32, String)> {
+    let services = [
+        "slipstream-plant",
+        "slipstream-estimator",
+        "slipstream-controller",
+    ];
+    processes()
+        .into_iter()
+        .filter(|(_, _, n)| services.contains(&n.as_str()))
+        .map(|(p, _, n)| (p, n))
+        .collect()
+}
+
+/// Kills a launcher and its services if a test fails half-way, so the next test starts clean.
+pub struct Guard(pub u32);
+
+impl Drop for Guard {
+    fn drop(&mut self) {
+        for (pid, _) in children_of(self.0) {
+            let _ = Command::new("kill")
+                .args(["-9", &pid.to_string()])
+                .stderr(Stdio::null())
+                .status();
+        }
+        let _ = Command::new("kill")
+            .args(["-9", &self.0.to_string()])
+            .stderr(Stdio::null())
+            .status();
+    }
+}
+
+/// Waits until the launcher `child` has its three services and the recorder.
+pub fn wait_for_services(child: &Child) -> Vec<(u32, String)> {
+    let until = Instant::now() + Duration::from_secs(20);
+    loop {
+        let kids = children_of(child.id());
+        if kids.len() == 4 {
+            return kids;
+        }
+        assert!(Instant::now() < until, "services did not start: {kids:?}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+pub fn wait_with_timeout(mut child: Child, limit: Duration) -> (Output, Duration) {
+    let start = Instant::now();
+    while child.try_wait().unwrap().is_none() {
+        assert!(
+            start.elapsed() < limit,
+            "launcher still running after {limit:?}"
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    (child.wait_with_output().unwrap(), start.elapsed())
+}
