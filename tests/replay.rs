@@ -140,6 +140,32 @@ fn verify_catches_a_recording_that_another_estimator_made() {
         slipstream_replay::verify(&recording).unwrap().difference,
         None
     );
+
+    // Two inputs of the same name do not overwrite each other's output.
+    std::fs::create_dir_all(cwd.join("again")).unwrap();
+    std::fs::copy(cwd.join("d.mcap"), cwd.join("again/d.mcap")).unwrap();
+    let out = slipstream(
+        &cwd,
+        &[
+            "replay",
+            "d.mcap",
+            "again/d.mcap",
+            "--estimators",
+            "rls",
+            "--out",
+            "out",
+            "--plot",
+            "out",
+        ],
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for name in ["d-1.replay.mcap", "d-2.replay.mcap", "d-1.svg", "d-2.svg"] {
+        assert!(cwd.join("out").join(name).is_file(), "{name}");
+    }
 }
 
 /// Every field a replay must reproduce, floats as bits.

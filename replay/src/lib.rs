@@ -315,7 +315,7 @@ pub fn write_mcap(recording: &Recording, series: &[Series], out: &Path) -> Resul
 /// Options of [`replay_files`].
 #[derive(Debug, Clone, Default)]
 pub struct ReplayOptions {
-    /// Write `<stem>.replay.mcap` per input here.
+    /// Write `<stem>.replay.mcap` per input here (`<stem>-N` where two inputs share a stem).
     pub out: Option<PathBuf>,
     /// Draw `<stem>.svg` per input here.
     pub plot: Option<PathBuf>,
@@ -392,6 +392,27 @@ pub fn replay_files(
         options.threads
     }
     .min(files.len().max(1));
+    // Output names: the input's stem, numbered where two inputs share one.
+    let stems: Vec<String> = files
+        .iter()
+        .map(|f| {
+            f.file_stem().map_or_else(
+                || "recording".to_owned(),
+                |s| s.to_string_lossy().into_owned(),
+            )
+        })
+        .collect();
+    let names: Vec<String> = stems
+        .iter()
+        .enumerate()
+        .map(|(i, stem)| {
+            if stems.iter().filter(|s| *s == stem).count() > 1 {
+                format!("{stem}-{}", i + 1)
+            } else {
+                stem.clone()
+            }
+        })
+        .collect();
     let next = AtomicUsize::new(0);
     let results: Mutex<Vec<(usize, Result<FileOutcome, String>)>> = Mutex::new(Vec::new());
     std::thread::scope(|scope| {
@@ -401,7 +422,7 @@ pub fn replay_files(
                 let Some(file) = files.get(i) else { break };
                 // A bug must not take the other files down with it.
                 let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-                    one_file(file, variants, options, progress)
+                    one_file(file, &names[i], variants, options, progress)
                 }))
                 .unwrap_or_else(|panic| {
                     let what = panic
@@ -466,6 +487,7 @@ struct FileOutcome {
 
 fn one_file(
     file: &Path,
+    stem: &str,
     variants: &[VariantCode],
     options: &ReplayOptions,
     progress: &dyn Progress,
@@ -504,10 +526,6 @@ fn one_file(
     } else {
         None
     };
-    let stem = file.file_stem().map_or_else(
-        || "recording".to_owned(),
-        |s| s.to_string_lossy().into_owned(),
-    );
     let mut errors = Vec::new();
     if let Some(dir) = &options.out {
         let out = dir.join(format!("{stem}.replay.mcap"));
