@@ -287,9 +287,16 @@ fn learning_card(models: Option<&Path>) -> Result<serde_json::Value> {
         .ok_or_else(|| anyhow!("card.json has no `learning` table"))
 }
 
-fn row<'a>(rows: &'a [EvalRow], scenario: &str, variant: VariantCode) -> Option<&'a EvalRow> {
+fn row<'a>(rows: &'a [EvalRow], scenario: &str, estimator: &str) -> Option<&'a EvalRow> {
     rows.iter()
-        .find(|r| r.scenario == scenario && r.estimator == variant.name())
+        .find(|r| r.scenario == scenario && r.estimator == estimator)
+}
+
+impl Report {
+    /// The run of `estimator` on `scenario`, if it succeeded.
+    fn run(&self, scenario: &str, estimator: &str) -> Option<&EvalRow> {
+        row(&self.rows, scenario, estimator)
+    }
 }
 
 /// The paper's claims (issue targets) where the variants they speak of were run.
@@ -322,7 +329,11 @@ fn comparisons(rows: &[EvalRow], scenarios: &[String], loop_mode: LoopMode) -> V
         "kal has a lower RMSE than mlp-s and mlp-d",
         scaled(12),
         &|s| {
-            let (k, a, b) = (row(rows, s, Kal)?, row(rows, s, MlpS)?, row(rows, s, MlpD)?);
+            let (k, a, b) = (
+                row(rows, s, Kal.name())?,
+                row(rows, s, MlpS.name())?,
+                row(rows, s, MlpD.name())?,
+            );
             Some(k.rmse < a.rmse && k.rmse < b.rmse)
         },
     );
@@ -331,11 +342,16 @@ fn comparisons(rows: &[EvalRow], scenarios: &[String], loop_mode: LoopMode) -> V
             claim(
                 &format!("{} stops shorter than rls", v.name()),
                 scaled(14),
-                &|s| Some(row(rows, s, v)?.stop_distance_m < row(rows, s, Rls)?.stop_distance_m),
+                &|s| {
+                    Some(
+                        row(rows, s, v.name())?.stop_distance_m
+                            < row(rows, s, Rls.name())?.stop_distance_m,
+                    )
+                },
             );
         }
         claim("kal stops within 5 % of gt", n, &|s| {
-            let (k, g) = (row(rows, s, Kal)?, row(rows, s, Gt)?);
+            let (k, g) = (row(rows, s, Kal.name())?, row(rows, s, Gt.name())?);
             Some(k.stop_distance_m <= 1.05 * g.stop_distance_m)
         });
     }
@@ -363,13 +379,7 @@ fn figures(report: &Report, out: &Path, plots: &Path) -> Vec<(String, String)> {
             .map(|v| {
                 let values = groups
                     .iter()
-                    .map(|s| {
-                        report
-                            .rows
-                            .iter()
-                            .find(|r| &r.scenario == s && &r.estimator == v)
-                            .map_or(f64::NAN, value)
-                    })
+                    .map(|s| report.run(s, v).map_or(f64::NAN, value))
                     .collect();
                 (v.as_str(), values)
             })
@@ -476,14 +486,7 @@ fn markdown(report: &Report, figures: &[(String, String)]) -> String {
             f("snow")
         );
     }
-    let cell = |s: &str, v: &str, value: fn(&EvalRow) -> f64, digits: usize| {
-        report
-            .rows
-            .iter()
-            .find(|r| r.scenario == s && r.estimator == v)
-            .map_or("–".to_owned(), |r| format!("{:.*}", digits, value(r)))
-    };
-    let mut table = |title: &str, value: fn(&EvalRow) -> f64, digits: usize, best_low: bool| {
+    let mut table = |title: &str, value: fn(&EvalRow) -> f64, digits: usize| {
         let _ = writeln!(md, "\n## {title}\n");
         let _ = writeln!(md, "| scenario | {} |", report.estimators.join(" | "));
         let _ = writeln!(md, "|---|{}", "---|".repeat(report.estimators.len()));
@@ -491,39 +494,23 @@ fn markdown(report: &Report, figures: &[(String, String)]) -> String {
             let values: Vec<Option<f64>> = report
                 .estimators
                 .iter()
-                .map(|v| {
-                    report
-                        .rows
-                        .iter()
-                        .find(|r| &r.scenario == s && &r.estimator == v)
-                        .map(value)
-                })
+                .map(|v| report.run(s, v).map(value))
                 .collect();
-            // The best learned or baseline variant in bold (gt is the reference, not a rival).
+            // The lowest of the learned and baseline variants in bold (gt is the reference,
+            // not a rival).
             let best = values
                 .iter()
                 .zip(&report.estimators)
                 .filter(|(_, v)| *v != "gt")
                 .filter_map(|(x, _)| *x)
-                .fold(None, |a: Option<f64>, b| match a {
-                    None => Some(b),
-                    Some(a) => Some(if best_low == (b < a) { b } else { a }),
-                });
-            let cells: Vec<String> = report
-                .estimators
+                .reduce(f64::min);
+            let cells: Vec<String> = values
                 .iter()
-                .map(|v| {
-                    let text = cell(s, v, value, digits);
-                    let this = report
-                        .rows
-                        .iter()
-                        .find(|r| &r.scenario == s && &r.estimator == v)
-                        .map(value);
-                    if v != "gt" && this.is_some() && this == best {
-                        format!("**{text}**")
-                    } else {
-                        text
-                    }
+                .zip(&report.estimators)
+                .map(|(x, v)| match x {
+                    None => "–".to_owned(),
+                    Some(x) if v != "gt" && Some(*x) == best => format!("**{x:.digits$}**"),
+                    Some(x) => format!("{x:.digits$}"),
                 })
                 .collect();
             let _ = writeln!(md, "| {s} | {} |", cells.join(" | "));
@@ -534,16 +521,10 @@ fn markdown(report: &Report, figures: &[(String, String)]) -> String {
         &format!("RMSE of λ̂* against λ* (Table {number})"),
         |r| r.rmse,
         4,
-        true,
     );
     if report.loop_mode == "closed" {
-        table(
-            "Stopping distance [m] (Table 5)",
-            |r| r.stop_distance_m,
-            1,
-            true,
-        );
-        table("Stopping time [s] (Table 5)", |r| r.stop_time_s, 2, true);
+        table("Stopping distance [m] (Table 5)", |r| r.stop_distance_m, 1);
+        table("Stopping time [s] (Table 5)", |r| r.stop_time_s, 2);
     }
     if !report.comparisons.is_empty() {
         let _ = writeln!(md, "\n## Against the paper's claims\n");

@@ -240,9 +240,10 @@ fn every_process_survives_or_is_reported_under_every_signal_in_both_modes() {
             }
         }
     }
+    // Any fault not survived as specified has failed the test above.
     println!(
-        "faults injected: {injected}, survived as specified: {injected}, messages recorded: \
-         {messages}, lost before a fault: {lost}"
+        "faults injected and survived as specified: {injected}, messages recorded: {messages}, \
+         ticks missing: {lost}"
     );
     // And the next run is clean.
     let out = Command::new(env!("CARGO_BIN_EXE_slipstream"))

@@ -1,5 +1,8 @@
 //! Replay and eval: recorded streams through the estimators again, and the suite's report.
 
+mod common;
+use common::json;
+
 use slipstream_estimator::{Bank, EstimatorConfig};
 use slipstream_schemas::{Estimate, Measurement, VariantCode};
 use std::collections::BTreeMap;
@@ -18,15 +21,6 @@ fn slipstream(cwd: &Path, args: &[&str]) -> Output {
         .args(args)
         .output()
         .unwrap()
-}
-
-fn json(out: &Output) -> serde_json::Value {
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).unwrap()
 }
 
 /// Records `scenario` with `estimator` (and extra run arguments); returns the run's summary.

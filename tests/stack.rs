@@ -4,7 +4,7 @@
 //! a time.
 
 use std::path::PathBuf;
-use std::process::{Child, Command, Output, Stdio};
+use std::process::{Child, Command, Stdio};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
@@ -24,15 +24,6 @@ fn slipstream() -> Command {
 
 fn temp(name: &str) -> PathBuf {
     std::env::temp_dir().join(format!("slipstream-stack-{}-{name}", std::process::id()))
-}
-
-fn json(out: &Output) -> serde_json::Value {
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).unwrap()
 }
 
 #[test]

@@ -194,7 +194,7 @@ pub const MAX_CHUNK_BYTES: u64 = 256 << 20;
 /// trusts what it decompresses: a garbage record length inside a damaged chunk makes it
 /// allocate that much and abort the process. Reading stops quietly at the first record that does not parse (the readers after
 /// it report that themselves). Each chunk is decompressed once more here.
-pub fn check_chunk_sizes(bytes: &[u8]) -> Result<(), String> {
+pub fn check_chunks(bytes: &[u8]) -> Result<(), String> {
     let options = mcap::read::Options::IgnoreEndMagic.into();
     let Ok(reader) = mcap::read::LinearReader::new_with_options(bytes, options) else {
         return Ok(());
@@ -248,11 +248,26 @@ fn read_recording(path: &Path) -> Result<(String, Vec<u8>), InspectError> {
         path: name.clone(),
         source,
     })?;
-    check_chunk_sizes(&bytes).map_err(|reason| InspectError::Format {
+    check_chunks(&bytes).map_err(|reason| InspectError::Format {
         path: name.clone(),
         reason,
     })?;
     Ok((name, bytes))
+}
+
+/// The `slipstream.run` metadata record of a file whose summary was read, if it has one.
+pub fn manifest_in(
+    bytes: &[u8],
+    summary: &mcap::Summary,
+) -> Result<Option<BTreeMap<String, String>>, mcap::McapError> {
+    match summary
+        .metadata_indexes
+        .iter()
+        .find(|m| m.name == "slipstream.run")
+    {
+        Some(index) => Ok(Some(mcap::read::metadata(bytes, index)?.metadata)),
+        None => Ok(None),
+    }
 }
 
 /// Reads the summary section and the manifest of a recording.
@@ -283,18 +298,7 @@ pub fn inspect(path: &Path) -> Result<Inspection, InspectError> {
             )
         })
         .collect();
-    let manifest = match summary
-        .metadata_indexes
-        .iter()
-        .find(|m| m.name == "slipstream.run")
-    {
-        Some(index) => Some(
-            mcap::read::metadata(&bytes, index)
-                .map_err(format)?
-                .metadata,
-        ),
-        None => None,
-    };
+    let manifest = manifest_in(&bytes, &summary).map_err(format)?;
     Ok(Inspection {
         topics,
         messages: stats.message_count,

@@ -4,7 +4,6 @@
 use anyhow::{Context, Result};
 use clap::Parser;
 use slipstream_recorder::{Recorder, TOPICS};
-use slipstream_schemas::{Command, Estimate, Log, Measurement, Timing, Truth};
 use slipstream_services::ipc::{self, Stack, Wake};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -44,14 +43,7 @@ fn run(args: &Args) -> Result<[u64; 6]> {
     let listener = stack.listener(Wake::Observer)?;
     let waitset = ipc::wait_set()?;
     let wake = ipc::Waiter::new(&listener, &waitset)?;
-    let (m, t, e, c, ti, l) = (
-        stack.subscriber::<Measurement>()?,
-        stack.subscriber::<Truth>()?,
-        stack.subscriber::<Estimate>()?,
-        stack.subscriber::<Command>()?,
-        stack.subscriber::<Timing>()?,
-        stack.subscriber::<Log>()?,
-    );
+    let (m, t, e, c, ti, l) = stack.subscribe_all()?;
     loop {
         // A termination request is honoured only after a full drain, so nothing queued is lost.
         let finishing = stack.termination_requested();

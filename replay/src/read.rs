@@ -99,7 +99,7 @@ pub fn parse(path: &Path, bytes: Vec<u8>) -> Result<Recording, ReadError> {
         path: name.clone(),
         reason: e.to_string(),
     };
-    slipstream_recorder::check_chunk_sizes(&bytes).map_err(|reason| ReadError::Corrupt {
+    slipstream_recorder::check_chunks(&bytes).map_err(|reason| ReadError::Corrupt {
         path: name.clone(),
         reason,
     })?;
@@ -154,15 +154,8 @@ pub fn parse(path: &Path, bytes: Vec<u8>) -> Result<Recording, ReadError> {
 
 /// The `slipstream.run` metadata record, if there is one.
 fn manifest(bytes: &[u8]) -> Result<Option<BTreeMap<String, String>>, mcap::McapError> {
-    let Some(summary) = mcap::Summary::read(bytes)? else {
-        return Ok(None);
-    };
-    match summary
-        .metadata_indexes
-        .iter()
-        .find(|m| m.name == "slipstream.run")
-    {
-        Some(index) => Ok(Some(mcap::read::metadata(bytes, index)?.metadata)),
+    match mcap::Summary::read(bytes)? {
+        Some(summary) => slipstream_recorder::manifest_in(bytes, &summary),
         None => Ok(None),
     }
 }

@@ -7,7 +7,7 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
-use slipstream_schemas::Sample;
+use slipstream_schemas::{Command, Estimate, Log, Measurement, Sample, Timing, Truth};
 use std::fmt::Debug;
 use std::time::{Duration, Instant};
 
@@ -38,6 +38,16 @@ impl Wake {
         }
     }
 }
+
+/// Subscribers to the six channels, in [`slipstream_schemas::TOPICS`] order.
+pub type AllChannels = (
+    Subscriber<Ipc, Measurement, ()>,
+    Subscriber<Ipc, Truth, ()>,
+    Subscriber<Ipc, Estimate, ()>,
+    Subscriber<Ipc, Command, ()>,
+    Subscriber<Ipc, Timing, ()>,
+    Subscriber<Ipc, Log, ()>,
+);
 
 /// One process's view of a run: its node and the run's namespace.
 pub struct Stack {
@@ -116,6 +126,19 @@ impl Stack {
             .backpressure_strategy(self.backpressure)
             .create()
             .map_err(|e| anyhow!("cannot create a publisher on {}: {e:?}", T::TOPIC))
+    }
+
+    /// A subscriber to every channel, in [`slipstream_schemas::TOPICS`] order: what the
+    /// observer and the recorder read.
+    pub fn subscribe_all(&self) -> Result<AllChannels> {
+        Ok((
+            self.subscriber::<Measurement>()?,
+            self.subscriber::<Truth>()?,
+            self.subscriber::<Estimate>()?,
+            self.subscriber::<Command>()?,
+            self.subscriber::<Timing>()?,
+            self.subscriber::<Log>()?,
+        ))
     }
 
     pub fn subscriber<T: Sample + ZeroCopySend + Debug>(&self) -> Result<Subscriber<Ipc, T, ()>> {

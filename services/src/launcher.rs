@@ -7,7 +7,7 @@ use anyhow::{anyhow, bail, Context, Result};
 use serde::Serialize;
 use slipstream_plant::PlantStatus;
 use slipstream_schemas::TOPICS;
-use slipstream_schemas::{Command, Estimate, Log, Measurement, Role, Timing, Truth};
+use slipstream_schemas::{Role, Truth};
 use slipstream_sim::{write_trace_row, RunSummary, SummaryBuilder, TickRecord, TRACE_HEADER};
 use std::collections::{BTreeMap, VecDeque};
 use std::io::Write;
@@ -124,14 +124,7 @@ fn observe(
     let setup = || -> Result<_> {
         let stack = Stack::new(&namespace, "observer")?;
         let listener = stack.listener(Wake::Observer)?;
-        let subs = (
-            stack.subscriber::<Measurement>()?,
-            stack.subscriber::<Truth>()?,
-            stack.subscriber::<Estimate>()?,
-            stack.subscriber::<Command>()?,
-            stack.subscriber::<Timing>()?,
-            stack.subscriber::<Log>()?,
-        );
+        let subs = stack.subscribe_all()?;
         let waitset = ipc::wait_set()?;
         Ok((stack, listener, waitset, subs))
     };

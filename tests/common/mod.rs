@@ -6,6 +6,16 @@ use std::path::Path;
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
+/// The JSON a successful command printed; its stderr if it failed.
+pub fn json(out: &Output) -> serde_json::Value {
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
 /// Files iceoryx2 keeps per node and service (the global management segment stays).
 pub fn iceoryx_files() -> usize {
     let count = |dir: &Path| walk(dir);

@@ -65,29 +65,36 @@ impl EstimatorConfig {
         Self::available().iter().map(|v| v.name()).collect()
     }
 
-    /// Builds the estimator for a vehicle (the inverse model needs its parameters).
-    pub fn build(&self, vehicle: Vehicle) -> Result<Estimator, BuildError> {
+    /// Checks the settings that are not a model: the output filter and the fixed set point.
+    pub(crate) fn validate(&self) -> Result<(), BuildError> {
         if let Some(tau) = self.output_filter_tau_s {
             if !(tau.is_finite() && tau > 0.0) {
                 return Err(BuildError::FilterTau(tau));
             }
         }
+        if self.variant == VariantCode::Fixed && !(self.fixed_slip > 0.0 && self.fixed_slip < 1.0) {
+            return Err(BuildError::FixedSlip(self.fixed_slip));
+        }
+        Ok(())
+    }
+
+    /// The learned variant of this configuration (`mlp-s`, `mlp-d` or `kal`) with its model.
+    pub(crate) fn learned(&self) -> Result<Learned, BuildError> {
+        let kind = NetworkKind::of(self.variant).ok_or(BuildError::Unavailable(self.variant))?;
+        let net = learned::load(kind, &self.learned.models)?;
+        Ok(Learned::new(self.variant, net, self.learned.clone())?)
+    }
+
+    /// Builds the estimator for a vehicle (the inverse model needs its parameters).
+    pub fn build(&self, vehicle: Vehicle) -> Result<Estimator, BuildError> {
+        self.validate()?;
         let core: Box<dyn OptimalSlipEstimator> = match self.variant {
             VariantCode::Gt => Box::new(GroundTruth),
-            VariantCode::Fixed => {
-                if !(self.fixed_slip > 0.0 && self.fixed_slip < 1.0) {
-                    return Err(BuildError::FixedSlip(self.fixed_slip));
-                }
-                Box::new(FixedSetPoint {
-                    slip: self.fixed_slip,
-                })
-            }
+            VariantCode::Fixed => Box::new(FixedSetPoint {
+                slip: self.fixed_slip,
+            }),
             VariantCode::Rls => Box::new(Rls::new(self.rls)),
-            variant @ (VariantCode::MlpS | VariantCode::MlpD | VariantCode::Kal) => {
-                let kind = NetworkKind::of(variant).ok_or(BuildError::Unavailable(variant))?;
-                let net = learned::load(kind, &self.learned.models)?;
-                Box::new(Learned::new(variant, net, self.learned.clone())?)
-            }
+            VariantCode::MlpS | VariantCode::MlpD | VariantCode::Kal => Box::new(self.learned()?),
         };
         Ok(Estimator::new(
             vehicle,

@@ -1,7 +1,7 @@
 //! The estimator pipeline: inverse model → variant → output filter → estimate sample.
 
 use crate::filters::LowPass;
-use crate::learned::{self, Learned, NetworkKind};
+use crate::learned::Learned;
 use crate::variants::{EstimatorInput, OptimalSlipEstimator, RawEstimate};
 use crate::{BuildError, EstimatorConfig, InverseModel, InverseModelConfig, SlipFriction};
 use slipstream_plant::{Vehicle, TICK_S};
@@ -152,8 +152,6 @@ impl Bank {
         let mut inverse: Vec<(InverseModelConfig, InverseModel, SlipFriction)> = Vec::new();
         let mut members = Vec::with_capacity(configs.len());
         for config in configs {
-            // Validates the configuration (and loads the model) as the live estimator does.
-            let built = config.build(vehicle)?;
             let index = match inverse
                 .iter()
                 .position(|(c, ..)| *c == config.inverse_model)
@@ -168,16 +166,14 @@ impl Bank {
                     inverse.len() - 1
                 }
             };
+            // Built as the live estimator builds it; a kal as its concrete type, so that an
+            // mlp-d can read its passes.
             let source = match config.variant {
                 VariantCode::Kal => {
-                    let net = learned::load(NetworkKind::Dropout, &config.learned.models)?;
-                    Source::Kalman(Box::new(Learned::new(
-                        VariantCode::Kal,
-                        net,
-                        config.learned.clone(),
-                    )?))
+                    config.validate()?;
+                    Source::Kalman(Box::new(config.learned()?))
                 }
-                _ => Source::Own(built.into_core()),
+                _ => Source::Own(config.build(vehicle)?.into_core()),
             };
             members.push(Member {
                 variant: config.variant,
