@@ -174,22 +174,10 @@ fn main() {
         "{:<8} {:>8} {:>10} {:>12} {:>12} {:>14}",
         "variant", "ticks", "ticks/s", "tick p50 µs", "tick p99 µs", "hop p50 ≈ µs"
     );
-    for estimator in ["rls", "kal"] {
-        let spec = slipstream_services::RunSpec {
-            scenario: "s".into(),
-            estimator: estimator.into(),
-            loop_mode: None,
-            seed: None,
-            controller: "tuned".into(),
-            models: None,
-            sort_window: false,
-        };
-        let options = slipstream_services::LaunchOptions {
-            mode: slipstream_services::Mode::Lockstep,
-            trace: None,
-            record: None,
-        };
-        let s = slipstream_services::launch(&spec, &options).unwrap();
+    for estimator in [slipstream_schemas::VariantCode::Rls, slipstream_schemas::VariantCode::Kal] {
+        let spec = slipstream_services::RunSpec::new("s", estimator);
+        let s = slipstream_services::launch(&spec, slipstream_services::LaunchOptions::default())
+            .unwrap();
         println!(
             "{:<8} {:>8} {:>10.0} {:>12.1} {:>12.1} {:>14.1}",
             estimator,

@@ -6,7 +6,7 @@
 
 use slipstream_estimator::EstimatorConfig;
 use slipstream_schemas::VariantCode;
-use slipstream_services::{manifest::manifest, Mode, RunSpec};
+use slipstream_run::{Manifest, Mode, RunSpec};
 use std::time::Instant;
 
 fn main() {
@@ -18,7 +18,7 @@ fn main() {
     ));
     let mut recorder = slipstream_recorder::Recorder::create(
         &path,
-        &manifest(&spec, &config, Mode::Lockstep, 0),
+        &Manifest::new(&spec, &config, Mode::Lockstep, 0).to_metadata(),
         0,
     )
     .unwrap();

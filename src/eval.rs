@@ -2,17 +2,15 @@
 //! runs, with the paper's tables and figures as a report.
 
 use crate::replay::variants;
-use crate::LoopArg;
 use anyhow::{anyhow, bail, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 use slipstream_replay::plot;
 use slipstream_schemas::{LoopMode, VariantCode};
-use slipstream_services::{LaunchOptions, Mode, RunSpec};
+use slipstream_services::{LaunchError, LaunchOptions, Mode, RunSpec};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-use std::sync::Mutex;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 /// The learning card of the shipped models (Table 3).
 const SHIPPED_CARD: &str = include_str!("../models/card.json");
@@ -20,15 +18,15 @@ const SHIPPED_CARD: &str = include_str!("../models/card.json");
 #[derive(clap::Args)]
 pub struct EvalArgs {
     /// Closed loop (Table 5: RMSE, distance, time) or open loop (Table 4: RMSE).
-    #[arg(long = "loop", value_enum, default_value = "closed")]
-    loop_mode: LoopArg,
+    #[arg(long = "loop", value_enum, default_value_t = LoopMode::Closed)]
+    loop_mode: LoopMode,
     /// Scenarios, comma separated (default: the whole suite of `slipstream scenarios`).
     #[arg(long, value_delimiter = ',')]
     scenarios: Vec<String>,
     /// Variants, comma separated (default: gt,fixed,rls,mlp-s,mlp-d,kal in closed loop,
     /// rls,mlp-s,mlp-d,kal in open loop).
-    #[arg(long, value_delimiter = ',')]
-    estimators: Vec<String>,
+    #[arg(long, value_enum, value_delimiter = ',')]
+    estimators: Vec<VariantCode>,
     /// Where the recordings, report.json, report.md and plots/ go.
     #[arg(long, value_name = "DIR")]
     out: Option<PathBuf>,
@@ -101,10 +99,7 @@ fn default_variants(loop_mode: LoopMode) -> Vec<VariantCode> {
 }
 
 pub fn run(args: EvalArgs) -> Result<()> {
-    let loop_mode = match args.loop_mode {
-        LoopArg::Closed => LoopMode::Closed,
-        LoopArg::Open => LoopMode::Open,
-    };
+    let loop_mode = args.loop_mode;
     let scenarios: Vec<String> = if args.scenarios.is_empty() {
         slipstream_scenarios::SUITE
             .iter()
@@ -149,43 +144,42 @@ pub fn run(args: EvalArgs) -> Result<()> {
             .progress_chars("=> "),
     );
     let started = std::time::Instant::now();
-    let next = AtomicUsize::new(0);
     let stop = AtomicBool::new(false);
-    let results: Mutex<Vec<(usize, Result<EvalRow, String>)>> = Mutex::new(Vec::new());
-    std::thread::scope(|scope| {
-        for _ in 0..threads {
-            scope.spawn(|| {
-                while !stop.load(Ordering::Relaxed) {
-                    let i = next.fetch_add(1, Ordering::Relaxed);
-                    let Some((scenario, variant)) = jobs.get(i) else {
-                        break;
-                    };
-                    let result = one_run(scenario, *variant, loop_mode, &args, &recordings, &out)
-                        .map_err(|e| format!("{e:#}"));
-                    if let Err(e) = &result {
-                        bar.println(format!("error: {scenario}/{}: {e}", variant.name()));
-                        if e.contains("interrupted") {
-                            stop.store(true, Ordering::Relaxed);
-                        }
-                    }
-                    bar.set_message(format!("{scenario}/{}", variant.name()));
-                    bar.inc(1);
-                    results
-                        .lock()
-                        .unwrap_or_else(|e| e.into_inner())
-                        .push((i, result));
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .context("starting the evaluation's threads")?;
+    // In job order; each run on whichever thread is free. After an interruption the runs not
+    // yet started are skipped.
+    let results: Vec<Option<Result<EvalRow, String>>> = pool.install(|| {
+        use rayon::prelude::*;
+        jobs.par_iter()
+            .map(|(scenario, variant)| {
+                if stop.load(Ordering::Relaxed) {
+                    return None;
                 }
-            });
-        }
+                let result = one_run(scenario, *variant, loop_mode, &args, &recordings, &out);
+                if let Err(e) = &result {
+                    bar.println(format!("error: {scenario}/{}: {e:#}", variant.name()));
+                    if e.downcast_ref::<LaunchError>()
+                        .is_some_and(|e| matches!(e, LaunchError::Interrupted))
+                    {
+                        stop.store(true, Ordering::Relaxed);
+                    }
+                }
+                bar.set_message(format!("{scenario}/{}", variant.name()));
+                bar.inc(1);
+                Some(result.map_err(|e| format!("{e:#}")))
+            })
+            .collect()
     });
     bar.finish_and_clear();
-    let mut results = results.into_inner().unwrap_or_else(|e| e.into_inner());
-    results.sort_by_key(|(i, _)| *i);
     let (mut rows, mut errors) = (Vec::new(), Vec::new());
-    for (i, result) in results {
+    for (i, result) in results.into_iter().enumerate() {
         match result {
-            Ok(row) => rows.push(row),
-            Err(error) => errors.push(RunError {
+            None => {}
+            Some(Ok(row)) => rows.push(row),
+            Some(Err(error)) => errors.push(RunError {
                 scenario: jobs[i].0.clone(),
                 estimator: jobs[i].1.name().to_owned(),
                 error,
@@ -235,31 +229,24 @@ fn one_run(
     recordings: &Path,
     out: &Path,
 ) -> Result<EvalRow> {
-    let spec = RunSpec {
-        scenario: scenario.to_owned(),
-        estimator: variant.name().to_owned(),
-        loop_mode: Some(loop_mode),
-        seed: None,
-        controller: slipstream_controller::ControllerProfile::DEFAULT
-            .name
-            .to_owned(),
-        models: args.models.clone(),
-        sort_window: args.sort_window,
-    };
+    let mut spec = RunSpec::new(scenario, variant);
+    spec.loop_mode = Some(loop_mode);
+    spec.models = args.models.clone();
+    spec.sort_window = args.sort_window;
     let stem = Path::new(scenario)
         .file_stem()
         .map_or_else(|| scenario.to_owned(), |s| s.to_string_lossy().into_owned());
     let mcap = recordings.join(format!("{stem}-{}.mcap", variant.name()));
     let options = LaunchOptions {
         mode: Mode::Lockstep,
-        trace: None,
+        sink: None,
         record: Some(mcap.clone()),
     };
-    let summary = slipstream_services::launch(&spec, &options)?;
+    let summary = slipstream_services::launch(&spec, options)?;
     let run = summary.run;
     Ok(EvalRow {
         scenario: run.scenario,
-        estimator: run.estimator,
+        estimator: run.estimator.name().to_owned(),
         rmse: run.rmse,
         stop_distance_m: run.stop_distance_m,
         stop_time_s: run.stop_time_s,

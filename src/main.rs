@@ -1,10 +1,9 @@
 //! `slipstream`: the user's entry point to the braking research stack.
 
 use anyhow::{Context, Result};
-use clap::{Parser, Subcommand, ValueEnum};
-use slipstream_controller::ControllerProfile;
-use slipstream_estimator::EstimatorConfig;
-use slipstream_schemas::{LoopMode, VariantCode};
+use clap::{Parser, Subcommand};
+use slipstream_run::{Mode, RunSpec};
+use slipstream_services::{LaunchOptions, TickSink};
 use slipstream_sim::{RunConfig, RunSummary};
 use std::io::Write;
 use std::process::ExitCode;
@@ -12,6 +11,7 @@ use std::process::ExitCode;
 mod eval;
 mod replay;
 mod trace;
+#[cfg(feature = "train")]
 mod train;
 
 #[derive(Parser)]
@@ -51,40 +51,21 @@ enum Command {
     /// List the scenario suite.
     Scenarios,
     /// Train mlp-s and mlp-d on the dataset of SPEC §8 and write their weights and card.
+    #[cfg(feature = "train")]
     Train(train::TrainArgs),
-}
-
-#[derive(Clone, Copy, ValueEnum)]
-enum LoopArg {
-    Closed,
-    Open,
+    /// Train the networks (this build has no training: rebuild with `--features train`).
+    #[cfg(not(feature = "train"))]
+    #[command(disable_help_flag = true)]
+    Train {
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true, hide = true)]
+        args: Vec<String>,
+    },
 }
 
 #[derive(clap::Args)]
 struct SimArgs {
-    /// Scenario: a suite name (see `slipstream scenarios`) or a path to a TOML file.
-    #[arg(long, default_value = "dws")]
-    scenario: String,
-    /// Estimator variant.
-    #[arg(long, default_value = "rls")]
-    estimator: String,
-    /// Closed loop (PI on the estimate) or open loop (constant torque); the scenario's by default.
-    #[arg(long = "loop", value_enum)]
-    loop_mode: Option<LoopArg>,
-    /// Sensor-noise seed; the scenario's by default.
-    #[arg(long)]
-    seed: Option<u64>,
-    /// Folder with mlp-s.safetensors and mlp-d.safetensors for the learned variants;
-    /// the models shipped in models/ by default.
-    #[arg(long, value_name = "DIR")]
-    models: Option<std::path::PathBuf>,
-    /// Feed the learned variants their window sorted by slip (highest first), the layout of
-    /// the training windows, instead of newest first.
-    #[arg(long)]
-    sort_window: bool,
-    /// Controller gains profile (`tuned` or `authors`).
-    #[arg(long, default_value = ControllerProfile::DEFAULT.name)]
-    controller: String,
+    #[command(flatten)]
+    spec: RunSpec,
     /// Print one JSON object instead of the readable summary.
     #[arg(long)]
     json: bool,
@@ -122,36 +103,26 @@ fn run(cli: Cli) -> Result<()> {
                 output.display()
             ))
         }
+        #[cfg(feature = "train")]
         Command::Train(args) => train::train(args),
+        #[cfg(not(feature = "train"))]
+        Command::Train { .. } => anyhow::bail!(
+            "this slipstream was built without training; build it with \
+             `cargo build --release --features train` and run `slipstream train` again"
+        ),
         Command::Replay(args) => replay::run(args),
         Command::Eval(args) => eval::run(args),
     }
 }
 
-/// A variant this build can run, or an error listing those it can.
-fn variant(name: &str) -> Result<VariantCode> {
-    let available = EstimatorConfig::available_names().join(", ");
-    let variant = VariantCode::from_name(name)
-        .ok()
-        .filter(|v| EstimatorConfig::available().contains(v))
-        .ok_or_else(|| anyhow::anyhow!("unknown estimator `{name}`; valid: {available}"))?;
-    Ok(variant)
-}
-
 #[derive(clap::Args)]
 struct RunArgs {
     #[command(flatten)]
-    spec: slipstream_services::RunSpec,
+    sim: SimArgs,
     /// lockstep: the plant waits for each command (deterministic, as fast as it goes);
     /// realtime: 1 kHz on the wall clock with a deadline per tick.
-    #[arg(long, value_enum, default_value = "lockstep")]
-    mode: slipstream_services::Mode,
-    /// Print one JSON object instead of the readable summary.
-    #[arg(long)]
-    json: bool,
-    /// Also write every tick (truth, estimate, command) to this CSV file.
-    #[arg(long, value_name = "FILE.csv")]
-    trace: Option<std::path::PathBuf>,
+    #[arg(long, value_enum, default_value_t = Mode::default())]
+    mode: Mode,
     /// Record every channel to this MCAP file (default: a new file under runs/).
     #[arg(long, value_name = "FILE.mcap", conflicts_with = "no_record")]
     out: Option<std::path::PathBuf>,
@@ -161,61 +132,43 @@ struct RunArgs {
 }
 
 /// `runs/SCENARIO-VARIANT-YYYYMMDDTHHMMSSZ.mcap`, from the UTC time now.
-fn default_recording(spec: &slipstream_services::RunSpec) -> std::path::PathBuf {
-    let secs = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_secs());
-    let (days, rem) = ((secs / 86_400) as i64, secs % 86_400);
-    // Civil date from days since 1970-01-01 (Howard Hinnant's algorithm).
-    let z = days + 719_468;
-    let era = z.div_euclid(146_097);
-    let doe = z - era * 146_097;
-    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
-    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
-    let mp = (5 * doy + 2) / 153;
-    let day = doy - (153 * mp + 2) / 5 + 1;
-    let month = if mp < 10 { mp + 3 } else { mp - 9 };
-    let year = yoe + era * 400 + i64::from(month <= 2);
+fn default_recording(spec: &RunSpec) -> std::path::PathBuf {
+    let stamp = jiff::Timestamp::now().strftime("%Y%m%dT%H%M%SZ");
     let stem = std::path::Path::new(&spec.scenario)
         .file_stem()
         .map_or_else(
             || spec.scenario.clone(),
             |s| s.to_string_lossy().into_owned(),
         );
-    std::path::PathBuf::from("runs").join(format!(
-        "{stem}-{}-{year:04}{month:02}{day:02}T{:02}{:02}{:02}Z.mcap",
-        spec.estimator,
-        rem / 3600,
-        rem % 3600 / 60,
-        rem % 60
-    ))
+    std::path::PathBuf::from("runs").join(format!("{stem}-{}-{stamp}.mcap", spec.estimator))
 }
 
 fn run_stack(args: RunArgs) -> Result<()> {
+    let spec = &args.sim.spec;
     let record = if args.no_record {
         None
     } else {
-        Some(
-            args.out
-                .clone()
-                .unwrap_or_else(|| default_recording(&args.spec)),
-        )
+        Some(args.out.clone().unwrap_or_else(|| default_recording(spec)))
     };
-    let options = slipstream_services::LaunchOptions {
+    let sink = match &args.sim.trace {
+        Some(path) => Some(Box::new(trace::TraceWriter::create(path)?) as Box<dyn TickSink>),
+        None => None,
+    };
+    let options = LaunchOptions {
         mode: args.mode,
-        trace: args.trace.clone(),
+        sink,
         record,
     };
-    let summary = slipstream_services::launch(&args.spec, &options)?;
-    if args.json {
+    let summary = slipstream_services::launch(spec, options)?;
+    if args.sim.json {
         return emit(&(serde_json::to_string(&summary)? + "\n"));
     }
-    let config = args.spec.run_config()?;
+    let config = spec.run_config()?;
     let mut text = summary_text(&config, &summary.run);
     let l = summary.loop_latency_us;
     text += &format!(
         "stack        {} mode, loop latency p50 {:.1} µs, p99 {:.1} µs, max {:.1} µs, {} deadline misses\n",
-        summary.mode, l.p50, l.p99, l.max, summary.deadline_misses
+        summary.mode.name(), l.p50, l.p99, l.max, summary.deadline_misses
     );
     if let (Some(path), Some(recorded)) = (&summary.recording, &summary.recorded) {
         let total: u64 = recorded.values().sum();
@@ -236,21 +189,7 @@ fn run_stack(args: RunArgs) -> Result<()> {
 }
 
 fn sim(args: SimArgs) -> Result<()> {
-    let scenario = slipstream_scenarios::load(&args.scenario)?;
-    let mut estimator = EstimatorConfig::for_variant(variant(&args.estimator)?);
-    if args.sort_window {
-        estimator.learned.window_order = slipstream_estimator::learned::WindowOrder::SlipDescending;
-    }
-    if let Some(dir) = &args.models {
-        estimator.learned.models = slipstream_estimator::learned::ModelSource::Dir(dir.clone());
-    }
-    let mut config = RunConfig::new(scenario, estimator);
-    config.controller_profile = ControllerProfile::from_name(&args.controller)?;
-    config.loop_mode = args.loop_mode.map(|l| match l {
-        LoopArg::Closed => LoopMode::Closed,
-        LoopArg::Open => LoopMode::Open,
-    });
-    config.seed = args.seed;
+    let config = args.spec.run_config()?;
     let summary = match &args.trace {
         None => slipstream_sim::run(&config),
         Some(path) => trace::run_traced(&config, path)?,

@@ -1,6 +1,6 @@
 //! `slipstream replay`: recorded streams through any estimator variants, offline.
 
-use crate::{emit, variant};
+use crate::emit;
 use anyhow::{bail, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use slipstream_replay::{replay_files, Progress, ReplayOptions};
@@ -13,8 +13,8 @@ pub struct ReplayArgs {
     #[arg(required = true, value_name = "FILE.mcap")]
     files: Vec<PathBuf>,
     /// Variants to replay, comma separated.
-    #[arg(long, value_delimiter = ',', default_value = "rls,mlp-s,mlp-d,kal")]
-    estimators: Vec<String>,
+    #[arg(long, value_enum, value_delimiter = ',', default_value = "rls,mlp-s,mlp-d,kal")]
+    estimators: Vec<VariantCode>,
     /// Print one JSON object instead of the table.
     #[arg(long)]
     json: bool,
@@ -33,13 +33,12 @@ pub struct ReplayArgs {
     threads: usize,
 }
 
-/// Parses a comma-separated list of variants, without repeats.
-pub fn variants(names: &[String]) -> Result<Vec<VariantCode>> {
+/// The variants of a list in their first order, without repeats.
+pub fn variants(list: &[VariantCode]) -> Result<Vec<VariantCode>> {
     let mut out: Vec<VariantCode> = Vec::new();
-    for name in names.iter().map(|n| n.trim()).filter(|n| !n.is_empty()) {
-        let v = variant(name)?;
-        if !out.contains(&v) {
-            out.push(v);
+    for v in list {
+        if !out.contains(v) {
+            out.push(*v);
         }
     }
     if out.is_empty() {

@@ -1,26 +1,79 @@
-//! `sim --trace`: every tick as a CSV row, for a quick look in a spreadsheet or a plot script.
+//! `--trace`: every tick as a CSV row, for a quick look in a spreadsheet or a plot script. The
+//! same file for `sim` (in-process) and `run` (the stack's observer hands each tick over).
 
 use anyhow::{Context, Result};
-use slipstream_sim::{write_trace_row, RunConfig, RunSummary, SimError, TRACE_HEADER};
+use slipstream_sim::{RunConfig, RunSummary, SimError, TickRecord};
 use std::io::{BufWriter, Write};
 use std::path::Path;
 
-/// Runs the scenario and writes the trace.
+/// Header of the per-tick CSV trace.
+const TRACE_HEADER: &str = "t_s,position_m,speed_mps,slip,friction,optimal_slip,surface,\
+slip_hat,friction_hat,optimal_slip_hat,raw_optimal_slip_hat,sigma,torque_nm,set_point,fallback";
+
+/// One tick as a CSV row of [`TRACE_HEADER`]; floats print as their shortest exact form, so two
+/// traces are equal as text exactly when the runs are equal bit for bit.
+fn write_trace_row(out: &mut impl std::io::Write, r: &TickRecord) -> std::io::Result<()> {
+    let (t, e, c) = (&r.truth, &r.estimate, &r.command);
+    writeln!(
+        out,
+        "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+        t.t_ns as f64 * 1e-9,
+        t.position_m,
+        t.speed_mps,
+        t.slip,
+        t.friction,
+        t.optimal_slip,
+        t.surface,
+        e.slip,
+        e.friction,
+        e.optimal_slip,
+        e.raw_optimal_slip,
+        e.sigma,
+        c.torque_nm,
+        c.set_point,
+        c.fallback
+    )
+}
+
+/// A trace file being written.
+pub struct TraceWriter {
+    out: BufWriter<std::fs::File>,
+}
+
+impl TraceWriter {
+    /// Creates `path` and writes the header.
+    pub fn create(path: &Path) -> Result<Self> {
+        let file = std::fs::File::create(path)
+            .with_context(|| format!("cannot create trace file {}", path.display()))?;
+        let mut out = BufWriter::new(file);
+        writeln!(out, "{TRACE_HEADER}")
+            .with_context(|| format!("cannot write trace file {}", path.display()))?;
+        Ok(Self { out })
+    }
+}
+
+impl slipstream_services::TickSink for TraceWriter {
+    fn tick(&mut self, record: &TickRecord) -> std::io::Result<()> {
+        write_trace_row(&mut self.out, record)
+    }
+
+    fn finish(&mut self) -> std::io::Result<()> {
+        self.out.flush()
+    }
+}
+
+/// Runs the scenario in-process and writes the trace.
 pub fn run_traced(config: &RunConfig, path: &Path) -> Result<Result<RunSummary, SimError>> {
-    let file = std::fs::File::create(path)
-        .with_context(|| format!("cannot create trace file {}", path.display()))?;
-    let mut out = BufWriter::new(file);
-    writeln!(out, "{TRACE_HEADER}")?;
+    use slipstream_services::TickSink;
+    let mut trace = TraceWriter::create(path)?;
     let mut failure = None;
     let summary = slipstream_sim::run_with(config, |r| {
         if failure.is_none() {
-            failure = write_trace_row(&mut out, r).err();
+            failure = trace.tick(r).err();
         }
     });
-    if let Some(err) = failure {
+    if let Some(err) = failure.or_else(|| trace.finish().err()) {
         return Err(err).with_context(|| format!("cannot write trace file {}", path.display()));
     }
-    out.flush()
-        .with_context(|| format!("cannot write trace file {}", path.display()))?;
     Ok(summary)
 }

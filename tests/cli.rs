@@ -73,13 +73,15 @@ fn unknown_names_list_the_valid_ones() {
     let out = slipstream(&["sim", "--scenario", "d", "--estimator", "lstm"]);
     assert!(!out.status.success());
     assert!(
-        stderr(&out).contains("unknown estimator `lstm`; valid: gt, fixed, rls, mlp-s, mlp-d, kal"),
+        stderr(&out).contains("invalid value 'lstm' for '--estimator")
+            && stderr(&out).contains("[possible values: gt, fixed, rls, mlp-s, mlp-d, kal]"),
         "{}",
         stderr(&out)
     );
     let out = slipstream(&["sim", "--scenario", "d", "--controller", "bang-bang"]);
     assert!(
-        stderr(&out).contains("valid: tuned, authors"),
+        stderr(&out).contains("invalid value 'bang-bang' for '--controller")
+            && stderr(&out).contains("[possible values: tuned, authors]"),
         "{}",
         stderr(&out)
     );
@@ -118,9 +120,11 @@ fn trace_writes_one_row_per_tick() {
     assert!(csv.starts_with("t_s,position_m"));
 }
 
+#[cfg(feature = "train")]
 #[test]
 fn train_writes_models_and_card_that_sim_can_use() {
     let dir = std::env::temp_dir().join(format!("slipstream-train-{}", std::process::id()));
+    let started = std::time::Instant::now();
     let out = slipstream(&[
         "train",
         "--epochs",
@@ -141,7 +145,12 @@ fn train_writes_models_and_card_that_sim_can_use() {
     assert_eq!(card["seed"], 5);
     assert_eq!(card["epochs"], 1);
     assert_eq!(card["learning"].as_array().unwrap().len(), 2);
-    assert!(card["training_seconds"].as_f64().unwrap() > 0.0);
+    // The card's training time is the networks' own, inside the command's wall time.
+    let training = card["training_seconds"].as_f64().unwrap();
+    assert!(
+        training > 0.0 && training <= started.elapsed().as_secs_f64(),
+        "training_seconds {training}"
+    );
     assert!(
         stderr(&out).contains("epoch 1/1"),
         "progress is shown: {}",

@@ -2,7 +2,7 @@
 
 use slipstream_controller::ControllerProfile;
 use slipstream_estimator::EstimatorConfig;
-use slipstream_plant::{Friction, SensorNoise, GRAVITY_MPS2};
+use slipstream_plant::{Friction, SensorNoise};
 use slipstream_scenarios::{builtin, Scenario};
 use slipstream_schemas::{LoopMode, SurfaceCode, VariantCode};
 use slipstream_sim::{run, run_with, RunConfig, RunSummary, TickRecord};
@@ -45,7 +45,6 @@ fn ideal_distances_are_the_reference_numbers() {
             "{surface}: {ideal} m"
         );
     }
-    assert_eq!(GRAVITY_MPS2, 9.81);
 }
 
 #[test]

@@ -65,11 +65,12 @@ struct Outcome {
 }
 
 /// One fault; panics with what went wrong.
-fn inject(dir: &Path, mode: &str, victim: &str, fault: Fault, delay: Duration) -> Outcome {
-    let what = format!("{mode}/{victim}/{fault:?} after {delay:?}");
+fn inject(dir: &Path, mode: &str, victim: &str, fault: Fault, at_tick: usize) -> Outcome {
+    let what = format!("{mode}/{victim}/{fault:?} at tick {at_tick}");
     // Lockstep on snow (long enough in a debug build); realtime on dry (5.7 s of wall time).
     let scenario = if mode == "lockstep" { "s" } else { "d" };
     let file = dir.join(format!("{mode}-{victim}-{fault:?}.mcap"));
+    let trace = dir.join(format!("{mode}-{victim}-{fault:?}.csv"));
     let before = iceoryx_files();
     let launcher = Command::new(env!("CARGO_BIN_EXE_slipstream"))
         .current_dir(dir)
@@ -82,8 +83,10 @@ fn inject(dir: &Path, mode: &str, victim: &str, fault: Fault, delay: Duration) -
             "--mode",
             mode,
             "--json",
-            "--out",
+            "--trace",
         ])
+        .arg(&trace)
+        .arg("--out")
         .arg(&file)
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
@@ -91,7 +94,7 @@ fn inject(dir: &Path, mode: &str, victim: &str, fault: Fault, delay: Duration) -
         .unwrap();
     let _guard = Guard(launcher.id());
     let services = wait_for_services(&launcher);
-    std::thread::sleep(delay);
+    wait_for_ticks(&trace, at_tick);
     let pid = services
         .iter()
         .find(|(_, n)| n == victim)
@@ -231,8 +234,11 @@ fn every_process_survives_or_is_reported_under_every_signal_in_both_modes() {
                     seed ^= seed << 13;
                     seed ^= seed >> 7;
                     seed ^= seed << 17;
-                    let delay = Duration::from_millis(150 + seed % 600);
-                    let outcome = inject(&dir, mode, victim, fault, delay);
+                    // A random moment of the run: 0.15–0.75 s into realtime, the same share
+                    // of ticks into lockstep's faster run.
+                    let ms = 150 + (seed % 600) as usize;
+                    let at_tick = if mode == "lockstep" { ms * 20 } else { ms };
+                    let outcome = inject(&dir, mode, victim, fault, at_tick);
                     injected += 1;
                     messages += outcome.messages;
                     lost += outcome.lost;

@@ -15,7 +15,7 @@ use std::sync::OnceLock;
 fn recording() -> &'static [u8] {
     static BYTES: OnceLock<Vec<u8>> = OnceLock::new();
     BYTES.get_or_init(|| {
-        use slipstream_services::{manifest::manifest, Mode, RunSpec};
+        use slipstream_run::{Manifest, Mode, RunSpec};
         let spec = RunSpec::from_args(&[
             "--scenario".into(),
             "dw".into(),
@@ -28,7 +28,7 @@ fn recording() -> &'static [u8] {
             std::env::temp_dir().join(format!("slipstream-fuzz-{}.mcap", std::process::id()));
         let mut recorder = slipstream_recorder::Recorder::create(
             &path,
-            &manifest(&spec, &config, Mode::Lockstep, 0),
+            &Manifest::new(&spec, &config, Mode::Lockstep, 0).to_metadata(),
             0,
         )
         .unwrap();

@@ -37,6 +37,8 @@ fn a_runs_shared_memory_is_its_users_alone() {
             "rls",
             "--mode",
             "realtime",
+            "--trace",
+            "perm.csv",
         ])
         .stdout(Stdio::null())
         .stderr(Stdio::null())
@@ -44,7 +46,7 @@ fn a_runs_shared_memory_is_its_users_alone() {
         .unwrap();
     let _guard = Guard(launcher.id());
     wait_for_services(&launcher);
-    std::thread::sleep(Duration::from_millis(300));
+    wait_for_ticks(&dir.join("perm.csv"), 300);
 
     let mut files = Vec::new();
     entries(

@@ -321,7 +321,9 @@ fn bad_files_are_named_with_what_is_wrong_and_the_others_still_replay() {
     let out = slipstream(&cwd, &["replay", "good.mcap", "--estimators", "rls,nope"]);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(
-        !out.status.success() && stderr.contains("unknown estimator `nope`"),
+        !out.status.success()
+            && stderr.contains("invalid value 'nope' for '--estimators")
+            && stderr.contains("possible values: gt, fixed, rls"),
         "{stderr}"
     );
 }

@@ -80,27 +80,37 @@ fn every_estimator_and_the_controller_ride_through_every_sensor_fault() {
                         && (m(r).wheel_speed_radps - t(r).wheel_speed_radps).abs() < 1.0)
                 })
                 .collect();
-            let fallback = wrong.iter().filter(|r| r.command.fallback == 1).count();
-            // A jump in ω is caught where it happens; an offset that stays within what the
-            // brake and the runway could do over the ticks since is taken as the new level
-            // after those ticks (no estimator can tell it from a real change).
-            let share = if fault.contains("offset") { 0.0 } else { 0.95 };
-            assert!(
-                fallback as f64 >= share * wrong.len() as f64,
-                "{what}: fallback on {fallback} of {} ticks with wrong readings",
-                wrong.len()
-            );
-            // The estimate holds: the variant's λ̂* (before the output filter) does not move
-            // while the measurements are rejected.
-            let held = during[0].estimate.raw_optimal_slip;
-            assert!(
-                wrong.len() < during.len()
-                    || fault.contains("offset")
-                    || during
-                        .iter()
-                        .all(|r| r.estimate.raw_optimal_slip.to_bits() == held.to_bits()),
-                "{what}: λ̂* moved during the fault"
-            );
+            assert!(!wrong.is_empty(), "{what}: no wrong reading in the window");
+            if fault.contains("offset") {
+                // A jump in ω is caught where it happens; an offset that stays within what the
+                // brake and the runway could do over the ticks since the jump is taken as the
+                // new level once physics allows it (no estimator can tell it from a real
+                // change): the first ticks of the offset, at least, fall back.
+                let rejected = wrong.iter().take_while(|r| r.command.fallback == 1).count();
+                assert!(rejected >= 5, "{what}: only {rejected} ticks of the jump rejected");
+            } else {
+                let fallback = wrong.iter().filter(|r| r.command.fallback == 1).count();
+                assert!(
+                    fallback as f64 >= 0.95 * wrong.len() as f64,
+                    "{what}: fallback on {fallback} of {} ticks with wrong readings",
+                    wrong.len()
+                );
+            }
+            // The estimate holds: while the measurements are rejected (the controller on its
+            // fallback), the variant's λ̂* (before the output filter) does not move.
+            let mut held_ticks = 0;
+            for pair in during.windows(2) {
+                if pair[0].command.fallback == 1 && pair[1].command.fallback == 1 {
+                    held_ticks += 1;
+                    assert_eq!(
+                        pair[1].estimate.raw_optimal_slip.to_bits(),
+                        pair[0].estimate.raw_optimal_slip.to_bits(),
+                        "{what}: λ̂* moved at tick {} during the fault",
+                        pair[1].measurement.tick
+                    );
+                }
+            }
+            assert!(held_ticks >= 10, "{what}: only {held_ticks} held ticks");
             // And the run recovers: it stops, not far beyond the clean run.
             assert!(summary.stopped, "{what}");
             assert!(

@@ -15,11 +15,18 @@ static SERIAL: Mutex<()> = Mutex::new(());
 
 /// The command, run in a scratch folder so that its recordings (`runs/`) land there.
 fn slipstream() -> Command {
-    let dir = std::env::temp_dir().join(format!("slipstream-stack-{}", std::process::id()));
+    let dir = scratch("");
     std::fs::create_dir_all(&dir).unwrap();
     let mut command = Command::new(env!("CARGO_BIN_EXE_slipstream"));
     command.current_dir(dir);
     command
+}
+
+/// A file in the folder [`slipstream`] runs in (where its relative paths land).
+fn scratch(name: &str) -> PathBuf {
+    std::env::temp_dir()
+        .join(format!("slipstream-stack-{}", std::process::id()))
+        .join(name)
 }
 
 fn temp(name: &str) -> PathBuf {
@@ -139,6 +146,8 @@ fn killing_a_service_stops_the_stack_and_the_next_run_is_clean() {
                 "rls",
                 "--mode",
                 "realtime",
+                "--trace",
+                "killed.csv",
             ])
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
@@ -158,7 +167,7 @@ fn killing_a_service_stops_the_stack_and_the_next_run_is_clean() {
                 "{names:?}: each service shows under its role's name"
             );
         }
-        std::thread::sleep(Duration::from_millis(300));
+        wait_for_ticks(&scratch("killed.csv"), 300);
         let pid = services.iter().find(|(_, n)| n == victim).unwrap().0;
         let killed = Instant::now();
         Command::new("kill")
@@ -215,6 +224,8 @@ fn sigint_shuts_everything_down_within_a_second() {
                 "realtime",
                 "--out",
                 "interrupted.mcap",
+                "--trace",
+                "interrupted.csv",
             ])
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
@@ -222,7 +233,8 @@ fn sigint_shuts_everything_down_within_a_second() {
             .unwrap();
         let _guard = Guard(launcher.id());
         wait_for_services(&launcher);
-        std::thread::sleep(Duration::from_millis(1300));
+        // Past the first second, which the recording must then hold.
+        wait_for_ticks(&scratch("interrupted.csv"), 1200);
         let sent = Instant::now();
         Command::new("kill")
             .args([signal, &launcher.id().to_string()])
@@ -305,7 +317,13 @@ fn realtime_run_keeps_simulated_time() {
         wall >= Duration::from_secs(10),
         "realtime ran faster than the wall clock: {wall:?}"
     );
-    assert!(summary["loop_latency_us"]["p50"].as_f64().unwrap() > 0.0);
+    let latency = |p: &str| summary["loop_latency_us"][p].as_f64().unwrap();
+    // Ordered percentiles, and most commands well inside the 900 µs deadline.
+    assert!(
+        latency("p50") <= latency("p99") && latency("p99") <= latency("max"),
+        "{summary}"
+    );
+    assert!(latency("p50") < 900.0, "{summary}");
 }
 
 #[test]
@@ -321,6 +339,8 @@ fn realtime_controller_falls_back_when_the_estimator_stalls() {
             "--mode",
             "realtime",
             "--json",
+            "--trace",
+            "stalled-estimator.csv",
         ])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
@@ -328,7 +348,7 @@ fn realtime_controller_falls_back_when_the_estimator_stalls() {
         .unwrap();
     let _guard = Guard(launcher.id());
     let services = wait_for_services(&launcher);
-    std::thread::sleep(Duration::from_millis(1500));
+    wait_for_ticks(&scratch("stalled-estimator.csv"), 1000);
     let estimator = services
         .iter()
         .find(|(_, n)| n == "slipstream-estimator")
@@ -378,6 +398,8 @@ fn a_recorder_that_falls_behind_in_realtime_is_reported_loudly() {
             "--json",
             "--out",
             "behind.mcap",
+            "--trace",
+            "behind.csv",
         ])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
@@ -385,7 +407,7 @@ fn a_recorder_that_falls_behind_in_realtime_is_reported_loudly() {
         .unwrap();
     let _guard = Guard(launcher.id());
     let services = wait_for_services(&launcher);
-    std::thread::sleep(Duration::from_millis(1000));
+    wait_for_ticks(&scratch("behind.csv"), 1000);
     let recorder = services
         .iter()
         .find(|(_, n)| n == "slipstream-recorder")

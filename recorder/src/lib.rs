@@ -24,6 +24,20 @@ pub use slipstream_schemas::TOPICS;
 /// Chunks are closed at least this often: what a killed recorder can lose.
 pub const CHUNK_PERIOD: Duration = Duration::from_millis(250);
 
+/// How every MCAP file of the project is written (recordings, recovered files, replay outputs),
+/// with `library` naming the writer: the ros2 profile, zstd level 1 (the recorder shares two
+/// cores with the stack, and the samples compress ~3× at any level), no compression threads,
+/// 4 MiB chunks.
+pub fn write_options(library: &str) -> WriteOptions {
+    WriteOptions::new()
+        .profile("ros2")
+        .library(library)
+        .compression(Some(Compression::Zstd))
+        .compression_level(1)
+        .compression_threads(0)
+        .chunk_size(Some(4 << 20))
+}
+
 /// Why recording failed.
 #[derive(Debug, thiserror::Error)]
 pub enum RecordError {
@@ -34,6 +48,8 @@ pub enum RecordError {
     },
     #[error("writing the recording: {0}")]
     Mcap(#[from] mcap::McapError),
+    #[error("no channel records topic `{0}`")]
+    UnknownTopic(&'static str),
 }
 
 /// One MCAP file being written.
@@ -59,15 +75,7 @@ impl Recorder {
             path: path.display().to_string(),
             source,
         })?;
-        let options = WriteOptions::new()
-            .profile("ros2")
-            .library(concat!("slipstream ", env!("CARGO_PKG_VERSION")))
-            .compression(Some(Compression::Zstd))
-            // Level 1: the recorder shares two cores with the stack; the samples compress ~3×
-            // at any level.
-            .compression_level(1)
-            .compression_threads(0)
-            .chunk_size(Some(4 << 20));
+        let options = write_options(concat!("slipstream ", env!("CARGO_PKG_VERSION")));
         let mut writer = options.create(BufWriter::new(file))?;
         let none = BTreeMap::new();
         let mut channel =
@@ -131,7 +139,10 @@ impl Recorder {
         publish_time_ns: u64,
     ) -> Result<(), RecordError> {
         debug_assert_ne!(T::TOPIC, Log::TOPIC, "logs go through record_log");
-        let index = TOPICS.iter().position(|t| *t == T::TOPIC).unwrap_or(0);
+        let index = TOPICS
+            .iter()
+            .position(|t| *t == T::TOPIC)
+            .ok_or(RecordError::UnknownTopic(T::TOPIC))?;
         self.scratch.clear();
         sample.write_cdr(&mut self.scratch);
         self.write(index, t_ns, publish_time_ns)
@@ -139,9 +150,10 @@ impl Recorder {
 
     /// Records a log sample as `rcl_interfaces/msg/Log`.
     pub fn record_log(&mut self, log: &Log, publish_time_ns: u64) -> Result<(), RecordError> {
+        const INDEX: usize = TOPICS.len() - 1;
         self.scratch.clear();
         log_cdr(log, self.start_epoch_ns, &mut self.scratch);
-        self.write(5, log.t_ns, publish_time_ns)
+        self.write(INDEX, log.t_ns, publish_time_ns)
     }
 
     /// Messages written per topic, in [`TOPICS`] order.
@@ -403,10 +415,7 @@ pub fn recover(input: &Path, output: &Path) -> Result<Recovery, InspectError> {
         path: output.display().to_string(),
         source,
     })?;
-    let write_options = WriteOptions::new()
-        .profile("ros2")
-        .compression(Some(Compression::Zstd))
-        .compression_threads(0);
+    let write_options = write_options(concat!("slipstream-recover ", env!("CARGO_PKG_VERSION")));
     let mut writer = write_options.create(BufWriter::new(file)).map_err(format)?;
 
     let mut metadata = 0;

@@ -4,7 +4,8 @@
 use anyhow::{Context, Result};
 use clap::Parser;
 use slipstream_recorder::{Recorder, TOPICS};
-use slipstream_services::ipc::{self, Stack, Wake};
+use slipstream_ipc::{self as ipc, Stack, Wake};
+use slipstream_run::Manifest;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
@@ -17,9 +18,6 @@ struct Args {
     /// The MCAP file to write.
     #[arg(long)]
     out: PathBuf,
-    /// JSON object of the run manifest, written as the file's metadata record.
-    #[arg(long)]
-    manifest: PathBuf,
     /// The run's start, Unix epoch ns (log_time = start + simulated time).
     #[arg(long)]
     start_epoch_ns: u64,
@@ -35,10 +33,10 @@ fn now_ns() -> u64 {
 }
 
 fn run(args: &Args) -> Result<[u64; 6]> {
-    let text = std::fs::read_to_string(&args.manifest)
-        .with_context(|| format!("cannot read {}", args.manifest.display()))?;
-    let manifest: BTreeMap<String, String> = serde_json::from_str(&text).context("manifest")?;
-    let mut recorder = Recorder::create(&args.out, &manifest, args.start_epoch_ns)?;
+    // The launcher writes the manifest to our stdin and closes it.
+    let manifest: Manifest = serde_json::from_reader(std::io::stdin().lock())
+        .context("reading the run manifest (JSON) on stdin")?;
+    let mut recorder = Recorder::create(&args.out, &manifest.to_metadata(), args.start_epoch_ns)?;
     let stack = Stack::supervised(&args.namespace, "recorder")?;
     let listener = stack.listener(Wake::Observer)?;
     let waitset = ipc::wait_set()?;
@@ -89,7 +87,7 @@ fn run(args: &Args) -> Result<[u64; 6]> {
 }
 
 fn main() -> std::process::ExitCode {
-    slipstream_services::roles::die_with_parent();
+    ipc::process::die_with_parent();
     ipc::quiet();
     let args = Args::parse();
     match run(&args) {

@@ -13,15 +13,12 @@ mod read;
 pub use read::{parse, read, ReadError, Recording};
 
 use anyhow::{anyhow, bail, Context, Result};
-use mcap::{Compression, WriteOptions};
 use slipstream_estimator::{Bank, EstimatorConfig, Rmse};
-use slipstream_plant::Vehicle;
+use slipstream_vehicle::Vehicle;
 use slipstream_schemas::{Estimate, Sample, VariantCode};
-use slipstream_services::spec::RunSpec;
+use slipstream_run::{Manifest, RunSpec};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::Mutex;
 
 /// One variant's replay of one recording.
 #[derive(Debug, Clone)]
@@ -35,30 +32,20 @@ pub struct Series {
     pub ticks: u64,
 }
 
-/// The run arguments a recording was made with (defaults for a manifest that lacks them).
+/// The run manifest of a recording.
+pub fn manifest(recording: &Recording) -> Result<Manifest> {
+    Manifest::from_metadata(&recording.manifest).with_context(|| recording.name())
+}
+
+/// The run arguments a recording was made with.
 fn run_spec(recording: &Recording) -> Result<RunSpec> {
-    let args: Vec<String> = match recording.manifest.get("run_args") {
-        Some(json) => serde_json::from_str(json).with_context(|| {
-            format!("{}: unreadable run_args in the manifest", recording.name())
-        })?,
-        None => Vec::new(),
-    };
-    RunSpec::from_args(&args).with_context(|| recording.name())
+    RunSpec::from_args(&manifest(recording)?.run_args).with_context(|| recording.name())
 }
 
 /// The vehicle of the recorded scenario, from the scenario text in the manifest.
 pub fn vehicle(recording: &Recording) -> Result<Vehicle> {
-    let text = recording.manifest.get("scenario_text").ok_or_else(|| {
-        anyhow!(
-            "{}: the manifest has no scenario_text; its vehicle is unknown",
-            recording.name()
-        )
-    })?;
-    let file = recording
-        .manifest
-        .get("scenario_file")
-        .map_or("scenario_text", String::as_str);
-    let scenario = slipstream_scenarios::parse(file, text)
+    let manifest = manifest(recording)?;
+    let scenario = slipstream_scenarios::parse(&manifest.scenario_file, &manifest.scenario_text)
         .with_context(|| format!("{}: the recorded scenario", recording.name()))?;
     Ok(scenario.vehicle)
 }
@@ -71,11 +58,8 @@ pub fn estimator_config(recording: &Recording, variant: VariantCode) -> Result<E
 
 /// The variant the recording was made with.
 pub fn recorded_variant(recording: &Recording) -> Result<VariantCode> {
-    let name = recording
-        .manifest
-        .get("estimator")
-        .ok_or_else(|| anyhow!("{}: the manifest names no estimator", recording.name()))?;
-    VariantCode::from_name(name).map_err(|e| anyhow!("{}: {e}", recording.name()))
+    let name = manifest(recording)?.estimator;
+    VariantCode::from_name(&name).map_err(|e| anyhow!("{}: {e}", recording.name()))
 }
 
 /// Feeds the recording to each variant; `progress` is called with ticks done now and then.
@@ -233,11 +217,8 @@ pub fn verify(recording: &Recording) -> Result<Verification> {
 pub fn write_mcap(recording: &Recording, series: &[Series], out: &Path) -> Result<()> {
     let file =
         std::fs::File::create(out).with_context(|| format!("cannot create {}", out.display()))?;
-    let options = WriteOptions::new()
-        .profile("ros2")
-        .library(concat!("slipstream-replay ", env!("CARGO_PKG_VERSION")))
-        .compression(Some(Compression::Zstd))
-        .compression_threads(0);
+    let options =
+        slipstream_recorder::write_options(concat!("slipstream-replay ", env!("CARGO_PKG_VERSION")));
     let mut writer = options.create(std::io::BufWriter::new(file))?;
     for record in mcap::read::LinearReader::new(&recording.bytes)? {
         if let mcap::records::Record::Metadata(m) = record? {
@@ -413,13 +394,24 @@ pub fn replay_files(
             }
         })
         .collect();
-    let next = AtomicUsize::new(0);
-    let results: Mutex<Vec<(usize, Result<FileOutcome, String>)>> = Mutex::new(Vec::new());
-    std::thread::scope(|scope| {
-        for _ in 0..threads {
-            scope.spawn(|| loop {
-                let i = next.fetch_add(1, Ordering::Relaxed);
-                let Some(file) = files.get(i) else { break };
+    let pool = match rayon::ThreadPoolBuilder::new().num_threads(threads).build() {
+        Ok(pool) => pool,
+        Err(e) => {
+            let mut report = Report::default();
+            report.errors.push(FileError {
+                file: String::new(),
+                error: format!("cannot start {threads} replay threads: {e}"),
+            });
+            return report;
+        }
+    };
+    // In input order; each file on whichever thread is free.
+    let results: Vec<(usize, Result<FileOutcome, String>)> = pool.install(|| {
+        use rayon::prelude::*;
+        files
+            .par_iter()
+            .enumerate()
+            .map(|(i, file)| {
                 // A bug must not take the other files down with it.
                 let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
                     one_file(file, &names[i], variants, options, progress)
@@ -437,15 +429,10 @@ pub fn replay_files(
                 })
                 .map_err(|e| format!("{e:#}"));
                 progress.file_done(&file.display().to_string());
-                results
-                    .lock()
-                    .unwrap_or_else(|e| e.into_inner())
-                    .push((i, outcome));
-            });
-        }
+                (i, outcome)
+            })
+            .collect()
     });
-    let mut results = results.into_inner().unwrap_or_else(|e| e.into_inner());
-    results.sort_by_key(|(i, _)| *i);
     let mut report = Report::default();
     for (i, outcome) in results {
         let file = files[i].display().to_string();

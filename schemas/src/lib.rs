@@ -19,6 +19,11 @@ compile_error!(
     "slipstream samples are recorded as their raw bytes, which are CDR only on little-endian hosts"
 );
 
+/// Length of one tick [s]: the stack runs at 1 kHz (SPEC §4).
+pub const TICK_S: f64 = 1e-3;
+/// Length of one tick [ns].
+pub const TICK_NS: u64 = 1_000_000;
+
 /// Every topic of SPEC §3, in the order counts are reported in.
 pub const TOPICS: [&str; 6] = [
     <Measurement as Sample>::TOPIC,

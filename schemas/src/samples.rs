@@ -151,6 +151,47 @@ impl Log {
         sample
     }
 
+    /// A log sample whose text is formatted straight into the sample, without allocating:
+    /// what the 1 kHz loops use (`Log::format(k, t, level, role, format_args!(…))`). Text
+    /// beyond the capacity is cut at a character boundary.
+    pub fn format(
+        tick: u64,
+        t_ns: u64,
+        level: crate::LogLevel,
+        source: crate::Role,
+        args: std::fmt::Arguments<'_>,
+    ) -> Self {
+        struct Fill<'a> {
+            text: &'a mut [u8; LOG_TEXT_CAPACITY],
+            len: usize,
+        }
+        impl std::fmt::Write for Fill<'_> {
+            fn write_str(&mut self, s: &str) -> std::fmt::Result {
+                let room = LOG_TEXT_CAPACITY - self.len;
+                let mut end = s.len().min(room);
+                while !s.is_char_boundary(end) {
+                    end -= 1;
+                }
+                self.text[self.len..self.len + end].copy_from_slice(&s.as_bytes()[..end]);
+                self.len += end;
+                if end < s.len() {
+                    Err(std::fmt::Error)
+                } else {
+                    Ok(())
+                }
+            }
+        }
+        let mut sample = Self::new(tick, t_ns, level, source, "");
+        let mut fill = Fill {
+            text: &mut sample.text,
+            len: 0,
+        };
+        // A full buffer ends the formatting: the text is cut, which is what the capacity means.
+        let _ = std::fmt::Write::write_fmt(&mut fill, args);
+        sample.text_len = fill.len as u16;
+        sample
+    }
+
     /// The text, or the valid UTF-8 prefix of it if a peer wrote garbage.
     pub fn text(&self) -> &str {
         let bytes = &self.text[..usize::from(self.text_len).min(LOG_TEXT_CAPACITY)];
@@ -166,6 +207,18 @@ impl Log {
 mod tests {
     use super::*;
     use crate::{CdrDecodeError, Sample, CDR_HEADER};
+
+    #[test]
+    fn formatted_log_equals_the_built_one_and_is_cut_at_capacity() {
+        use crate::{LogLevel, Role};
+        let built = Log::new(3, 4, LogLevel::Warn, Role::Plant, "tick 3: 12.5 N·m");
+        let formatted = Log::format(3, 4, LogLevel::Warn, Role::Plant, format_args!("tick {}: {:.1} N·m", 3, 12.5));
+        assert_eq!(formatted.text(), built.text());
+        let long = "é".repeat(LOG_TEXT_CAPACITY);
+        let cut = Log::format(0, 0, LogLevel::Info, Role::Plant, format_args!("{long}"));
+        assert_eq!(cut.text(), Log::new(0, 0, LogLevel::Info, Role::Plant, &long).text());
+        assert!(cut.text().len() <= LOG_TEXT_CAPACITY && cut.text().len() + 1 >= LOG_TEXT_CAPACITY);
+    }
 
     #[test]
     fn sizes_are_as_designed() {

@@ -1,15 +1,16 @@
 //! `slipstream run`: starts the service processes of a run in their own namespace, watches
 //! them, assembles the summary from what they publish, and stops them all however it ends.
 
-use crate::ipc::{self, Stack, Wake};
-use crate::spec::{Mode, RunSpec};
+use crate::observe::{observe, Observed};
 use anyhow::{anyhow, bail, Context, Result};
 use serde::Serialize;
+use slipstream_ipc::process::{signal_name, terminate, TERMINATED_EXIT_CODE};
+use slipstream_ipc::{self as ipc, Stack};
 use slipstream_plant::PlantStatus;
-use slipstream_schemas::TOPICS;
-use slipstream_schemas::{Role, Truth};
-use slipstream_sim::{write_trace_row, RunSummary, SummaryBuilder, TickRecord, TRACE_HEADER};
-use std::collections::{BTreeMap, VecDeque};
+use slipstream_run::{Manifest, Mode, RunSpec};
+use slipstream_schemas::{Role, TOPICS};
+use slipstream_sim::{RunConfig, RunSummary, TickRecord};
+use std::collections::BTreeMap;
 use std::io::Write;
 use std::os::unix::process::ExitStatusExt;
 use std::path::PathBuf;
@@ -18,12 +19,30 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{mpsc, Arc};
 use std::time::{Duration, Instant};
 
+/// Where the observer hands each complete tick (the CLI's `--trace` writer, say).
+pub trait TickSink: Send {
+    fn tick(&mut self, record: &TickRecord) -> std::io::Result<()>;
+    /// After the last tick.
+    fn finish(&mut self) -> std::io::Result<()>;
+}
+
+/// How a run ended, when it did not end well.
+#[derive(Debug, thiserror::Error)]
+pub enum LaunchError {
+    /// SIGINT or SIGTERM reached the launcher: the stack was stopped on request.
+    #[error("interrupted: the stack was stopped")]
+    Interrupted,
+    /// A service ended before the plant finished the run.
+    #[error("slipstream-{role} (pid {pid}) {how}; the stack was stopped")]
+    ServiceDied { role: Role, pid: u32, how: String },
+}
+
 /// How a run is launched.
-#[derive(Debug, Clone)]
+#[derive(Default)]
 pub struct LaunchOptions {
     pub mode: Mode,
-    /// Write every tick to this CSV file, as `sim --trace` does.
-    pub trace: Option<PathBuf>,
+    /// Gets every complete tick, in order.
+    pub sink: Option<Box<dyn TickSink>>,
     /// Record every channel to this MCAP file.
     pub record: Option<PathBuf>,
 }
@@ -41,7 +60,7 @@ pub struct Latency {
 pub struct StackSummary {
     #[serde(flatten)]
     pub run: RunSummary,
-    pub mode: String,
+    pub mode: Mode,
     pub deadline_misses: u64,
     pub loop_latency_us: Latency,
     /// Ticks per second of wall time, from the first tick to the last.
@@ -81,162 +100,12 @@ fn service_binary(role: Role) -> Result<PathBuf> {
 
 fn describe(status: std::process::ExitStatus) -> String {
     match (status.code(), status.signal()) {
-        (Some(code), _) if code == i32::from(crate::roles::TERMINATED_EXIT_CODE) => {
+        (Some(code), _) if code == i32::from(TERMINATED_EXIT_CODE) => {
             format!("was stopped by SIGTERM or SIGINT (exit code {code})")
         }
         (Some(code), _) => format!("exited with code {code}"),
         (None, Some(signal)) => format!("was killed by signal {signal} ({})", signal_name(signal)),
         _ => "ended".to_owned(),
-    }
-}
-
-fn signal_name(signal: i32) -> &'static str {
-    match signal {
-        libc::SIGKILL => "SIGKILL",
-        libc::SIGTERM => "SIGTERM",
-        libc::SIGINT => "SIGINT",
-        libc::SIGSEGV => "SIGSEGV",
-        libc::SIGABRT => "SIGABRT",
-        libc::SIGBUS => "SIGBUS",
-        _ => "signal",
-    }
-}
-
-/// What the observer thread collected.
-struct Observed {
-    summary: SummaryBuilder,
-    final_truth: Option<Truth>,
-    latencies_ns: Vec<u64>,
-    misses: u64,
-    /// When the first and the last complete tick arrived.
-    span: Option<(Instant, Instant)>,
-    /// Samples seen per topic, in `TOPICS` order: what was published.
-    seen: [u64; 6],
-}
-
-/// Subscribes to every channel and joins the samples of each tick into a [`TickRecord`].
-fn observe(
-    namespace: String,
-    ready: mpsc::Sender<Result<()>>,
-    done: Arc<AtomicBool>,
-    trace: Option<PathBuf>,
-) -> Result<Observed> {
-    let setup = || -> Result<_> {
-        let stack = Stack::new(&namespace, "observer")?;
-        let listener = stack.listener(Wake::Observer)?;
-        let subs = stack.subscribe_all()?;
-        let waitset = ipc::wait_set()?;
-        Ok((stack, listener, waitset, subs))
-    };
-    let (_stack, listener, waitset, (measurements, truths, estimates, commands, timings, logs)) =
-        match setup() {
-            Ok(parts) => {
-                let _ = ready.send(Ok(()));
-                parts
-            }
-            Err(e) => {
-                let _ = ready.send(Err(anyhow!("{e:#}")));
-                return Err(e);
-            }
-        };
-    let wake = ipc::Waiter::new(&listener, &waitset)?;
-    let mut trace = match trace {
-        Some(path) => {
-            let file = std::fs::File::create(&path)
-                .with_context(|| format!("cannot create trace file {}", path.display()))?;
-            let mut out = std::io::BufWriter::new(file);
-            writeln!(out, "{TRACE_HEADER}")?;
-            Some(out)
-        }
-        None => None,
-    };
-    let (mut m, mut t, mut e, mut c) = (
-        VecDeque::new(),
-        VecDeque::new(),
-        VecDeque::new(),
-        VecDeque::new(),
-    );
-    let mut observed = Observed {
-        summary: SummaryBuilder::default(),
-        final_truth: None,
-        latencies_ns: Vec::new(),
-        misses: 0,
-        span: None,
-        seen: [0; 6],
-    };
-    loop {
-        let finishing = done.load(Ordering::Acquire);
-        let seen = &mut observed.seen;
-        while let Some(s) = measurements.receive()? {
-            m.push_back(*s.payload());
-            seen[0] += 1;
-        }
-        while let Some(s) = truths.receive()? {
-            t.push_back(*s.payload());
-            seen[1] += 1;
-        }
-        while let Some(s) = estimates.receive()? {
-            e.push_back(*s.payload());
-            seen[2] += 1;
-        }
-        while let Some(s) = commands.receive()? {
-            c.push_back(*s.payload());
-            seen[3] += 1;
-        }
-        while logs.receive()?.is_some() {
-            seen[5] += 1;
-        }
-        while let Some(s) = timings.receive()? {
-            seen[4] += 1;
-            observed.latencies_ns.push(s.loop_latency_ns);
-            observed.misses = observed.misses.max(s.deadline_misses);
-        }
-        // A tick is complete when its command is in; the others were published before it.
-        while let Some(command) = c.front().copied() {
-            let k = command.tick;
-            drop_before(&mut m, k, |s| s.tick);
-            drop_before(&mut t, k, |s| s.tick);
-            drop_before(&mut e, k, |s| s.tick);
-            match (m.front(), t.front(), e.front()) {
-                (Some(mm), Some(tt), Some(ee)) if mm.tick == k && tt.tick == k && ee.tick == k => {
-                    let record = TickRecord {
-                        measurement: *mm,
-                        truth: *tt,
-                        estimate: *ee,
-                        command,
-                        event: None,
-                    };
-                    observed.summary.add(&record);
-                    let now = Instant::now();
-                    observed.span = Some((observed.span.map_or(now, |(first, _)| first), now));
-                    if let Some(out) = &mut trace {
-                        write_trace_row(out, &record)?;
-                    }
-                    m.pop_front();
-                    t.pop_front();
-                    e.pop_front();
-                    c.pop_front();
-                }
-                _ => break,
-            }
-        }
-        if finishing {
-            observed.final_truth = t.back().copied();
-            if let Some(out) = &mut trace {
-                out.flush()?;
-            }
-            return Ok(observed);
-        }
-        // Batch, as the recorder does: the observer is off the real-time path, and a wake-up
-        // per tick would take the services' share of the two cores.
-        std::thread::sleep(Duration::from_millis(2));
-        wake.wait(Duration::ZERO, Duration::from_millis(20))?;
-    }
-}
-
-fn drop_before<T>(queue: &mut VecDeque<T>, tick: u64, tick_of: impl Fn(&T) -> u64) {
-    while queue.front().is_some_and(|s| tick_of(s) < tick) {
-        queue.pop_front();
     }
 }
 
@@ -251,10 +120,7 @@ fn percentile(sorted: &[u64], p: f64) -> f64 {
 fn stop_all(children: &mut [(Role, Child)]) {
     for (_, child) in children.iter_mut() {
         if child.try_wait().ok().flatten().is_none() {
-            // SAFETY: kill(2) on the pid of a child we have not reaped yet.
-            unsafe {
-                libc::kill(child.id() as i32, libc::SIGTERM);
-            }
+            terminate(child.id());
         }
     }
     let until = Instant::now() + GRACE;
@@ -285,156 +151,118 @@ fn remove_dead_nodes() -> u64 {
     removed
 }
 
-/// Launches the run and returns its summary once the plant has stopped.
-pub fn launch(spec: &RunSpec, options: &LaunchOptions) -> Result<StackSummary> {
-    ipc::quiet();
-    let config = spec.run_config()?;
-    // Surface a broken configuration here rather than as a dying service.
-    config.estimator.build(config.scenario.vehicle)?;
-    let binaries: Vec<PathBuf> = SERVICES
-        .iter()
-        .map(|r| service_binary(*r))
-        .collect::<Result<_>>()?;
-    let recorder_binary = options
-        .record
-        .as_ref()
-        .map(|_| service_binary(Role::Recorder))
-        .transpose()?;
-    ipc::cleanup_dead_nodes();
-
-    let start = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .unwrap_or_default();
-    let start_epoch_ns = start.as_nanos() as u64;
-    // Unique among this process's runs (eval launches several at once) and across processes.
+/// A run's namespace: unique among this process's runs (eval launches several at once) and
+/// across processes.
+fn new_namespace(start_epoch_ns: u64) -> String {
     static RUNS: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
-    let namespace = format!(
+    format!(
         "run-{}-{}-{:x}",
         std::process::id(),
         RUNS.fetch_add(1, Ordering::Relaxed),
         start_epoch_ns & 0xffff_ffff_ffff
-    );
-    let supervisor = Stack::new(&namespace, "launcher")?;
+    )
+}
 
-    let done = Arc::new(AtomicBool::new(false));
-    let (ready_tx, ready_rx) = mpsc::channel();
-    let observer = {
-        let (namespace, done, trace) = (namespace.clone(), done.clone(), options.trace.clone());
-        std::thread::Builder::new()
-            .name("observer".into())
-            .spawn(move || observe(namespace, ready_tx, done, trace))?
-    };
-    ready_rx.recv().context("observer thread")??;
+/// A child process of the launcher, told who its launcher is (see `die_with_parent`).
+fn child_process(binary: &std::path::Path) -> Process {
+    let mut process = Process::new(binary);
+    process.env(ipc::process::PARENT_PID_VAR, std::process::id().to_string());
+    process
+}
 
-    let observers = if options.record.is_some() { 2 } else { 1 };
-    let mut children: Vec<(Role, Child)> = Vec::new();
-    let mut manifest_file = None;
-    if let (Some(out), Some(binary)) = (&options.record, &recorder_binary) {
-        if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir)
-                .with_context(|| format!("cannot create {}", dir.display()))?;
-        }
-        let path = std::env::temp_dir().join(format!("slipstream-{namespace}.manifest.json"));
-        let manifest = crate::manifest::manifest(spec, &config, options.mode, start_epoch_ns);
-        std::fs::write(&path, serde_json::to_string(&manifest)?)
-            .with_context(|| format!("cannot write {}", path.display()))?;
-        let child = Process::new(binary)
-            .args([
-                "--namespace",
-                &namespace,
-                "--start-epoch-ns",
-                &start_epoch_ns.to_string(),
-            ])
-            .arg("--out")
-            .arg(out)
-            .arg("--manifest")
-            .arg(&path)
-            .stdin(Stdio::null())
-            .stdout(Stdio::piped())
-            .spawn()
-            .with_context(|| format!("cannot start {}", binary.display()))?;
-        children.push((Role::Recorder, child));
-        manifest_file = Some(path);
+/// Starts the recorder, handing it the run's manifest on its stdin.
+fn spawn_recorder(
+    binary: &std::path::Path,
+    out: &std::path::Path,
+    namespace: &str,
+    manifest: &Manifest,
+) -> Result<Child> {
+    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     }
-    for (role, binary) in SERVICES.iter().zip(&binaries) {
-        let spawned = Process::new(binary)
+    let mut child = child_process(binary)
+        .args(["--namespace", namespace])
+        .args(["--start-epoch-ns", &manifest.start_epoch_ns.to_string()])
+        .arg("--out")
+        .arg(out)
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .spawn()
+        .with_context(|| format!("cannot start {}", binary.display()))?;
+    let mut stdin = child.stdin.take().context("the recorder's stdin")?;
+    let written = serde_json::to_writer(&mut stdin, manifest)
+        .map_err(anyhow::Error::from)
+        .and_then(|()| Ok(stdin.flush()?));
+    drop(stdin);
+    if let Err(e) = written {
+        let _ = child.kill();
+        let _ = child.wait();
+        return Err(e.context("handing the manifest to the recorder"));
+    }
+    Ok(child)
+}
+
+/// Starts the plant, estimator and controller; on a failure, stops those already started.
+fn spawn_services(
+    spec: &RunSpec,
+    mode: Mode,
+    namespace: &str,
+    observers: usize,
+    children: &mut Vec<(Role, Child)>,
+) -> Result<()> {
+    for role in SERVICES {
+        let binary = service_binary(role)?;
+        let spawned = child_process(&binary)
             .args(spec.to_args())
-            .args([
-                "--namespace",
-                &namespace,
-                "--mode",
-                options.mode.name(),
-                "--observers",
-                &observers.to_string(),
-            ])
+            .args(["--namespace", namespace, "--mode", mode.name()])
+            .args(["--observers", &observers.to_string()])
             .stdin(Stdio::null())
             .spawn()
             .with_context(|| format!("cannot start {}", binary.display()));
         match spawned {
-            Ok(child) => children.push((*role, child)),
+            Ok(child) => children.push((role, child)),
             Err(e) => {
-                stop_all(&mut children);
+                stop_all(children);
                 return Err(e);
             }
         }
     }
+    Ok(())
+}
 
-    let outcome: Result<()> = loop {
+/// Watches the children until the plant finishes the run, one of them dies, or the launcher
+/// is asked to stop.
+fn supervise(supervisor: &Stack, children: &mut [(Role, Child)]) -> Result<(), LaunchError> {
+    loop {
         std::thread::sleep(WATCH);
         if supervisor.termination_requested() {
-            break Err(anyhow!("interrupted: the stack was stopped"));
+            return Err(LaunchError::Interrupted);
         }
-        let mut ended = None;
         for (role, child) in children.iter_mut() {
-            if let Some(status) = child.try_wait()? {
-                ended = Some((*role, child.id(), status));
-                break;
+            // A child whose status cannot be read is taken as still running; the next look
+            // or its death will tell.
+            if let Ok(Some(status)) = child.try_wait() {
+                if *role == Role::Plant && status.success() {
+                    return Ok(());
+                }
+                return Err(LaunchError::ServiceDied {
+                    role: *role,
+                    pid: child.id(),
+                    how: describe(status),
+                });
             }
         }
-        match ended {
-            None => continue,
-            Some((Role::Plant, _, status)) if status.success() => break Ok(()),
-            Some((role, pid, status)) => {
-                break Err(anyhow!(
-                    "slipstream-{role} (pid {pid}) {}; the stack was stopped",
-                    describe(status)
-                ));
-            }
-        }
-    };
-    // A dead service's shared memory goes while the others still hold their ends of it.
-    let mut cleaned = if outcome.is_err() {
-        ipc::cleanup_dead_nodes().removed
-    } else {
-        0
-    };
-    // The services first, then the recorder, which drains what they published and finishes.
-    let recorder = children
-        .iter()
-        .position(|(r, _)| *r == Role::Recorder)
-        .map(|i| children.remove(i));
-    stop_all(&mut children);
-    let recorded = recorder.map(finish_recording);
-    if let Some(path) = manifest_file {
-        let _ = std::fs::remove_file(path);
     }
-    done.store(true, Ordering::Release);
-    let observed = observer
-        .join()
-        .map_err(|_| anyhow!("the observer thread panicked"))?;
-    cleaned += remove_dead_nodes();
-    outcome.map_err(|e| {
-        if cleaned > 0 {
-            e.context(format!(
-                "removed the shared memory of {cleaned} dead node(s)"
-            ))
-        } else {
-            e
-        }
-    })?;
-    let observed = observed?;
-    let recorded = recorded.transpose()?;
+}
 
+/// The summary of a finished run from what the observer saw and the recorder counted.
+fn summarise(
+    config: &RunConfig,
+    mode: Mode,
+    record: Option<&std::path::Path>,
+    observed: Observed,
+    recorded: Option<BTreeMap<String, u64>>,
+) -> Result<StackSummary> {
     let final_truth = observed
         .final_truth
         .ok_or_else(|| anyhow!("the plant published no truth"))?;
@@ -443,7 +271,7 @@ pub fn launch(spec: &RunSpec, options: &LaunchOptions) -> Result<StackSummary> {
     } else {
         PlantStatus::TimeLimit
     };
-    let run = observed.summary.finish(&config, &final_truth, status);
+    let run = observed.summary.finish(config, &final_truth, status);
     if run.ticks != final_truth.tick {
         bail!(
             "recorded {} complete ticks of the {} the plant ran",
@@ -476,7 +304,7 @@ pub fn launch(spec: &RunSpec, options: &LaunchOptions) -> Result<StackSummary> {
     latencies.sort_unstable();
     Ok(StackSummary {
         run,
-        mode: options.mode.name().to_owned(),
+        mode,
         deadline_misses: observed.misses,
         loop_latency_us: Latency {
             p50: percentile(&latencies, 0.5),
@@ -484,19 +312,94 @@ pub fn launch(spec: &RunSpec, options: &LaunchOptions) -> Result<StackSummary> {
             max: percentile(&latencies, 1.0),
         },
         ticks_per_s,
-        recording: options.record.as_ref().map(|p| p.display().to_string()),
+        recording: record.map(|p| p.display().to_string()),
         published,
         recorded,
     })
 }
 
+/// Launches the run and returns its summary once the plant has stopped. A run that was
+/// interrupted or lost a service fails with a [`LaunchError`] (in the error's chain).
+pub fn launch(spec: &RunSpec, options: LaunchOptions) -> Result<StackSummary> {
+    ipc::quiet();
+    let config = spec.run_config()?;
+    // Surface a broken configuration here rather than as a dying service.
+    config.estimator.build(config.scenario.vehicle)?;
+    for role in SERVICES {
+        service_binary(role)?;
+    }
+    let recorder_binary = options
+        .record
+        .as_ref()
+        .map(|_| service_binary(Role::Recorder))
+        .transpose()?;
+    ipc::cleanup_dead_nodes();
+
+    let start_epoch_ns = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap_or_default()
+        .as_nanos() as u64;
+    let namespace = new_namespace(start_epoch_ns);
+    let supervisor = Stack::new(&namespace, "launcher")?;
+
+    let done = Arc::new(AtomicBool::new(false));
+    let (ready_tx, ready_rx) = mpsc::channel();
+    let observer = {
+        let (namespace, done, sink) = (namespace.clone(), done.clone(), options.sink);
+        std::thread::Builder::new()
+            .name("observer".into())
+            .spawn(move || observe(namespace, ready_tx, done, sink))?
+    };
+    ready_rx.recv().context("observer thread")??;
+
+    let observers = if options.record.is_some() { 2 } else { 1 };
+    let mut children: Vec<(Role, Child)> = Vec::new();
+    if let (Some(out), Some(binary)) = (&options.record, &recorder_binary) {
+        let manifest = Manifest::new(spec, &config, options.mode, start_epoch_ns);
+        children.push((Role::Recorder, spawn_recorder(binary, out, &namespace, &manifest)?));
+    }
+    spawn_services(spec, options.mode, &namespace, observers, &mut children)?;
+
+    let outcome = supervise(&supervisor, &mut children);
+    // A dead service's shared memory goes while the others still hold their ends of it.
+    let mut cleaned = if outcome.is_err() {
+        ipc::cleanup_dead_nodes().removed
+    } else {
+        0
+    };
+    // The services first, then the recorder, which drains what they published and finishes.
+    let recorder = children
+        .iter()
+        .position(|(r, _)| *r == Role::Recorder)
+        .map(|i| children.remove(i));
+    stop_all(&mut children);
+    let recorded = recorder.map(finish_recording);
+    done.store(true, Ordering::Release);
+    let observed = observer
+        .join()
+        .map_err(|_| anyhow!("the observer thread panicked"))?;
+    cleaned += remove_dead_nodes();
+    if let Err(e) = outcome {
+        let e = anyhow::Error::from(e);
+        return Err(if cleaned > 0 {
+            e.context(format!("removed the shared memory of {cleaned} dead node(s)"))
+        } else {
+            e
+        });
+    }
+    summarise(
+        &config,
+        options.mode,
+        options.record.as_deref(),
+        observed?,
+        recorded.transpose()?,
+    )
+}
+
 /// Asks the recorder to finish (SIGTERM) and reads the counts it prints.
 fn finish_recording((_, mut child): (Role, Child)) -> Result<BTreeMap<String, u64>> {
     if child.try_wait()?.is_none() {
-        // SAFETY: kill(2) on the pid of a child we have not reaped yet.
-        unsafe {
-            libc::kill(child.id() as i32, libc::SIGTERM);
-        }
+        terminate(child.id());
     }
     let until = Instant::now() + Duration::from_secs(20);
     while child.try_wait()?.is_none() {

@@ -1,13 +1,39 @@
 //! The three service processes: thin loops around the algorithm libraries.
 
-use crate::ipc::{self, Stack, Wake};
-use crate::spec::{Mode, ServiceArgs};
 use anyhow::{bail, Context, Result};
 use slipstream_controller::{ControllerEvent, SlipController};
-use slipstream_plant::{Plant, PlantStatus, TICK_NS};
-use slipstream_schemas::{Command, Estimate, Log, LogLevel, Measurement, Role, Timing, Truth};
+use slipstream_ipc::process::TERMINATED_EXIT_CODE;
+use slipstream_ipc::{self as ipc, Pub, Stack, Wake, Waiter};
+use slipstream_plant::{Plant, PlantStatus};
+use slipstream_run::{Mode, RunSpec};
+use slipstream_schemas::{
+    Command, Estimate, Log, LogLevel, Measurement, Role, Timing, Truth, TICK_NS,
+};
+use slipstream_sim::RunConfig;
+use slipstream_vehicle::MeasurementFault;
 use std::collections::VecDeque;
 use std::time::{Duration, Instant};
+
+/// Arguments of a service process: the run plus where its services live.
+#[derive(Debug, Clone, clap::Parser)]
+pub struct ServiceArgs {
+    #[command(flatten)]
+    pub spec: RunSpec,
+    /// Namespace of the run's iceoryx2 services.
+    #[arg(long)]
+    pub namespace: String,
+    #[arg(long, value_enum, default_value = "lockstep")]
+    pub mode: Mode,
+    /// Processes that read every channel (the launcher's observer, the recorder).
+    #[arg(long, default_value_t = 1)]
+    pub observers: usize,
+}
+
+impl ServiceArgs {
+    pub fn config(&self) -> Result<RunConfig> {
+        self.spec.run_config().context("building the run")
+    }
+}
 
 /// How long to spin (yielding) on a wake-up before blocking. A blocking wake-up costs ~30 µs
 /// a hop; in lockstep a whole tick takes less than 100 µs, so a peer spinning that long is
@@ -28,47 +54,20 @@ const DEADLINE: Duration = Duration::from_micros(900);
 /// In realtime mode, the controller waits this long for estimate k before using what it has.
 const ESTIMATE_BUDGET: Duration = Duration::from_micros(300);
 
-/// Makes the process end with its launcher, whatever kills it.
-pub fn die_with_parent() {
-    // SAFETY: prctl with PR_SET_PDEATHSIG only sets a flag of this process.
-    unsafe {
-        libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
-    }
+/// Publishes a log line formatted straight into the sample (no allocation on the 1 kHz path).
+fn log(logs: &Pub<Log>, tick: u64, level: LogLevel, role: Role, text: std::fmt::Arguments<'_>) {
+    let _ = logs.send_copy(Log::format(tick, tick * TICK_NS, level, role, text));
 }
 
-fn log(
-    stack_pub: &iceoryx2::port::publisher::Publisher<ipc::Ipc, Log, ()>,
-    tick: u64,
-    level: LogLevel,
-    role: Role,
-    text: &str,
-) {
-    let _ = stack_pub.send_copy(Log::new(tick, tick * TICK_NS, level, role, text));
-}
-
-/// In realtime mode: SCHED_FIFO and locked memory where the machine allows them, so that a
-/// wake-up is not queued behind ordinary work and no page fault lands on the 1 kHz path.
-/// Says on stderr when it cannot, and runs on without.
+/// In realtime mode: SCHED_FIFO and locked memory where the machine allows them. Says on
+/// stderr when it cannot, and runs on without.
 fn realtime_scheduling(role: &str) {
     // At SCHED_FIFO a yield only lets processes of the same priority in; spin plainly.
     ipc::yield_while_spinning(false);
-    // SAFETY: plain system calls on this process with valid arguments.
-    let (sched, lock) = unsafe {
-        let param = libc::sched_param { sched_priority: 50 };
-        (
-            libc::sched_setscheduler(0, libc::SCHED_FIFO, &param),
-            libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE),
-        )
-    };
-    if sched != 0 || lock != 0 {
+    if let Err(refused) = ipc::process::realtime_scheduling(50) {
         eprintln!(
             "slipstream-{role}: running without {} ({}); expect more deadline misses",
-            if sched != 0 {
-                "real-time priority"
-            } else {
-                "locked memory"
-            },
-            std::io::Error::last_os_error()
+            refused.what, refused.error
         );
     }
 }
@@ -87,28 +86,12 @@ fn at_least(peers: (usize, usize), min: (usize, usize)) -> bool {
     peers.0 >= min.0 && peers.1 >= min.1
 }
 
-/// The plant: publishes measurement and truth, waits for the command, integrates.
-pub fn plant(args: &ServiceArgs) -> Result<()> {
-    let config = args.config()?;
-    let stack = open_stack(args, "plant")?;
-    let listener = stack.listener(Wake::Plant)?;
-    let waitset = ipc::wait_set()?;
-    let wake_me = ipc::Waiter::new(&listener, &waitset)?;
-    let commands = stack.subscriber::<Command>()?;
-    let truths = stack.publisher::<Truth>()?;
-    let measurements = stack.publisher::<Measurement>()?;
-    let timings = stack.publisher::<Timing>()?;
-    let logs = stack.publisher::<Log>()?;
-    let wake_estimator = stack.notifier(Wake::Estimator)?;
-    let wake_controller = stack.notifier(Wake::Controller)?;
-    let wake_observer = stack.notifier(Wake::Observer)?;
-    let mut plant = Plant::new(config.scenario.plant_config(config.seed()))?;
-
-    // Start only when every peer listens: a sample nobody reads yet would be lost.
+/// Waits until every peer of the plant listens: a sample nobody reads yet would be lost.
+fn wait_for_peers(stack: &Stack, observers: usize) -> Result<()> {
+    let o = observers;
     let started = Instant::now();
     loop {
         // Observers (the launcher, the recorder) read every channel.
-        let o = args.observers;
         let ready = stack.peers::<Measurement>()?.1 >= 2 + o
             && stack.peers::<Truth>()?.1 >= 1 + o
             && at_least(stack.peers::<Estimate>()?, (1, 1 + o))
@@ -119,13 +102,107 @@ pub fn plant(args: &ServiceArgs) -> Result<()> {
             && stack.listeners(Wake::Controller)? >= 1
             && stack.listeners(Wake::Observer)? >= o;
         if ready {
-            break;
+            return Ok(());
         }
         if started.elapsed() > STARTUP || stack.termination_requested() {
             bail!("the estimator, controller, observer and recorder did not all connect within {STARTUP:?}");
         }
         std::thread::sleep(Duration::from_millis(1));
     }
+}
+
+/// The plant's ports.
+struct PlantPorts {
+    commands: ipc::Sub<Command>,
+    truths: Pub<Truth>,
+    measurements: Pub<Measurement>,
+    timings: Pub<Timing>,
+    logs: Pub<Log>,
+    wake_estimator: ipc::Notify,
+    wake_controller: ipc::Notify,
+    wake_observer: ipc::Notify,
+}
+
+impl PlantPorts {
+    fn open(stack: &Stack) -> Result<Self> {
+        Ok(Self {
+            commands: stack.subscriber::<Command>()?,
+            truths: stack.publisher::<Truth>()?,
+            measurements: stack.publisher::<Measurement>()?,
+            timings: stack.publisher::<Timing>()?,
+            logs: stack.publisher::<Log>()?,
+            wake_estimator: stack.notifier(Wake::Estimator)?,
+            wake_controller: stack.notifier(Wake::Controller)?,
+            wake_observer: stack.notifier(Wake::Observer)?,
+        })
+    }
+
+    /// Truth k and measurement k out, and the chain woken.
+    fn publish_tick(&self, tick: &slipstream_plant::Tick, realtime: bool) -> Result<()> {
+        self.truths.send_copy(tick.truth).context("publishing truth")?;
+        self.measurements
+            .send_copy(tick.measurement)
+            .context("publishing the measurement")?;
+        self.wake_estimator.notify().context("waking the estimator")?;
+        if realtime {
+            self.wake_controller.notify().context("waking the controller")?;
+        }
+        Ok(())
+    }
+
+    /// Command k, or `None` once its deadline has passed (realtime only).
+    fn await_command(
+        &self,
+        k: u64,
+        wake_me: &Waiter<'_>,
+        stack: &Stack,
+        mode: Mode,
+        deadline: Instant,
+    ) -> Result<Option<Command>> {
+        loop {
+            while let Some(sample) = self.commands.receive().context("receiving commands")? {
+                if sample.tick == k {
+                    return Ok(Some(*sample.payload()));
+                }
+            }
+            if mode == Mode::Realtime {
+                let now = Instant::now();
+                if now >= deadline {
+                    return Ok(None);
+                }
+                wake_me.wait(Duration::ZERO, deadline - now)?;
+            } else if !wake_me.wait(spin(mode), IDLE)? && stack.termination_requested() {
+                return Err(Terminated.into());
+            }
+        }
+    }
+
+    /// The state after the last tick (for the stop distance and time) and how the run ended.
+    fn publish_end(&self, plant: &mut Plant, status: PlantStatus) -> Result<()> {
+        let last = plant.observe();
+        self.truths.send_copy(last.truth).context("publishing truth")?;
+        self.wake_observer.notify().context("waking the observer")?;
+        let how = if status == PlantStatus::Stopped {
+            "stopped"
+        } else {
+            "reached the time limit"
+        };
+        let k = last.truth.tick;
+        log(&self.logs, k, LogLevel::Info, Role::Plant, format_args!("run {how} after {k} ticks"));
+        Ok(())
+    }
+}
+
+/// The plant: publishes measurement and truth, waits for the command, integrates.
+pub fn plant(args: &ServiceArgs) -> Result<()> {
+    let config = args.config()?;
+    let stack = open_stack(args, "plant")?;
+    let listener = stack.listener(Wake::Plant)?;
+    let waitset = ipc::wait_set()?;
+    let wake_me = Waiter::new(&listener, &waitset)?;
+    let ports = PlantPorts::open(&stack)?;
+    let mut plant = Plant::new(config.scenario.plant_config(config.seed()))?;
+    wait_for_peers(&stack, args.observers)?;
 
     let realtime = args.mode == Mode::Realtime;
     if realtime {
@@ -138,48 +215,16 @@ pub fn plant(args: &ServiceArgs) -> Result<()> {
         let tick = plant.observe();
         let k = tick.truth.tick;
         let tick_start = epoch + Duration::from_nanos(k * TICK_NS);
-        truths.send_copy(tick.truth).context("publishing truth")?;
-        measurements
-            .send_copy(tick.measurement)
-            .context("publishing the measurement")?;
+        ports.publish_tick(&tick, realtime)?;
         let sent = Instant::now();
-        wake_estimator.notify().context("waking the estimator")?;
-        if realtime {
-            wake_controller.notify().context("waking the controller")?;
-        }
-
-        let mut command = None;
-        'wait: loop {
-            while let Some(sample) = commands.receive().context("receiving commands")? {
-                if sample.tick == k {
-                    command = Some(*sample.payload());
-                    break 'wait;
-                }
-            }
-            if realtime {
-                let now = Instant::now();
-                let deadline = tick_start + DEADLINE;
-                if now >= deadline {
-                    break;
-                }
-                wake_me.wait(Duration::ZERO, deadline - now)?;
-            } else if !wake_me.wait(spin(args.mode), IDLE)? && stack.termination_requested() {
-                return Err(Terminated.into());
-            }
-        }
+        let command = ports.await_command(k, &wake_me, &stack, args.mode, tick_start + DEADLINE)?;
         let latency = sent.elapsed();
-        let missed = command.is_none();
         match command {
             Some(c) => torque_nm = c.torque_nm,
             None => {
                 misses += 1;
-                log(
-                    &logs,
-                    k,
-                    LogLevel::Warn,
-                    Role::Plant,
-                    &format!("tick {k}: command missed its deadline; holding {torque_nm:.1} N·m"),
-                );
+                let text = format_args!("tick {k}: command missed its deadline; holding {torque_nm:.1} N·m");
+                log(&ports.logs, k, LogLevel::Warn, Role::Plant, text);
             }
         }
         let timing = Timing {
@@ -187,31 +232,15 @@ pub fn plant(args: &ServiceArgs) -> Result<()> {
             t_ns: k * TICK_NS,
             loop_latency_ns: latency.as_nanos() as u64,
             deadline_misses: misses,
-            deadline_missed: u32::from(missed),
+            deadline_missed: u32::from(command.is_none()),
             realtime: u32::from(realtime),
         };
-        timings.send_copy(timing).context("publishing timing")?;
-        wake_observer.notify().context("waking the observer")?;
+        ports.timings.send_copy(timing).context("publishing timing")?;
+        ports.wake_observer.notify().context("waking the observer")?;
 
         let status = plant.advance(torque_nm);
         if status != PlantStatus::Running {
-            // The state after the last tick, for the stop distance and time.
-            let last = plant.observe();
-            truths.send_copy(last.truth).context("publishing truth")?;
-            wake_observer.notify().context("waking the observer")?;
-            let how = if status == PlantStatus::Stopped {
-                "stopped"
-            } else {
-                "reached the time limit"
-            };
-            log(
-                &logs,
-                last.truth.tick,
-                LogLevel::Info,
-                Role::Plant,
-                &format!("run {how} after {} ticks", last.truth.tick),
-            );
-            return Ok(());
+            return ports.publish_end(&mut plant, status);
         }
         if realtime {
             let next = epoch + Duration::from_nanos((k + 1) * TICK_NS);
@@ -234,7 +263,7 @@ pub fn estimator(args: &ServiceArgs) -> Result<()> {
     let stack = open_stack(args, "estimator")?;
     let listener = stack.listener(Wake::Estimator)?;
     let waitset = ipc::wait_set()?;
-    let wake_me = ipc::Waiter::new(&listener, &waitset)?;
+    let wake_me = Waiter::new(&listener, &waitset)?;
     let truths = stack.subscriber::<Truth>()?;
     let measurements = stack.subscriber::<Measurement>()?;
     let estimates = stack.publisher::<Estimate>()?;
@@ -245,7 +274,7 @@ pub fn estimator(args: &ServiceArgs) -> Result<()> {
     }
     let mut truth = VecDeque::<Truth>::new();
     // The fault of the measurements being rejected now, and since when.
-    let mut rejecting: Option<(slipstream_plant::MeasurementFault, u64)> = None;
+    let mut rejecting: Option<(MeasurementFault, u64)> = None;
     let mut loops: u32 = 0;
     loop {
         while let Some(m) = measurements.receive().context("receiving measurements")? {
@@ -264,25 +293,7 @@ pub fn estimator(args: &ServiceArgs) -> Result<()> {
             let started = Instant::now();
             let mut estimate = estimator.step(&m, optimal);
             estimate.compute_ns = started.elapsed().as_nanos() as u64;
-            match (estimator.measurement_fault(), rejecting) {
-                (Some(fault), None) => {
-                    let text = format!("measurement rejected: {fault}; holding the last estimate");
-                    log(&logs, m.tick, LogLevel::Warn, Role::Estimator, &text);
-                    rejecting = Some((fault, m.tick));
-                }
-                (Some(fault), Some((was, since))) if fault != was => {
-                    let text = format!("measurement rejected: {fault} (since tick {since}: {was})");
-                    log(&logs, m.tick, LogLevel::Warn, Role::Estimator, &text);
-                    rejecting = Some((fault, since));
-                }
-                (None, Some((_, since))) => {
-                    let text =
-                        format!("measurements valid again after {} rejected", m.tick - since);
-                    log(&logs, m.tick, LogLevel::Info, Role::Estimator, &text);
-                    rejecting = None;
-                }
-                _ => {}
-            }
+            rejecting = report_rejections(&logs, m.tick, estimator.measurement_fault(), rejecting);
             estimates
                 .send_copy(estimate)
                 .context("publishing the estimate")?;
@@ -297,6 +308,56 @@ pub fn estimator(args: &ServiceArgs) -> Result<()> {
     }
 }
 
+/// Logs when measurements start being rejected, why, and when they are valid again; returns
+/// the fault being rejected now and since when.
+fn report_rejections(
+    logs: &Pub<Log>,
+    k: u64,
+    fault: Option<MeasurementFault>,
+    rejecting: Option<(MeasurementFault, u64)>,
+) -> Option<(MeasurementFault, u64)> {
+    let role = Role::Estimator;
+    match (fault, rejecting) {
+        (Some(fault), None) => {
+            let text = format_args!("measurement rejected: {fault}; holding the last estimate");
+            log(logs, k, LogLevel::Warn, role, text);
+            Some((fault, k))
+        }
+        (Some(fault), Some((was, since))) if fault != was => {
+            let text = format_args!("measurement rejected: {fault} (since tick {since}: {was})");
+            log(logs, k, LogLevel::Warn, role, text);
+            Some((fault, since))
+        }
+        (None, Some((_, since))) => {
+            let text = format_args!("measurements valid again after {} rejected", k - since);
+            log(logs, k, LogLevel::Info, role, text);
+            None
+        }
+        (_, same) => same,
+    }
+}
+
+/// Logs a fallback the controller entered or left (rare: off the per-tick path).
+fn report_event(logs: &Pub<Log>, k: u64, event: ControllerEvent) {
+    let level = match event {
+        ControllerEvent::FallbackLeft => LogLevel::Info,
+        ControllerEvent::FallbackEntered(_) => LogLevel::Warn,
+    };
+    let role = Role::Controller;
+    match event {
+        ControllerEvent::FallbackEntered(reason) => {
+            let text = format_args!("tick {k}: falling back to the conservative set point ({reason:?})");
+            log(logs, k, level, role, text);
+            eprintln!("slipstream-controller: {text}");
+        }
+        ControllerEvent::FallbackLeft => {
+            let text = format_args!("tick {k}: tracking the estimate again");
+            log(logs, k, level, role, text);
+            eprintln!("slipstream-controller: {text}");
+        }
+    }
+}
+
 /// The controller: measurement k and estimate k in, command k out.
 pub fn controller(args: &ServiceArgs) -> Result<()> {
     let config = args.config()?;
@@ -304,7 +365,7 @@ pub fn controller(args: &ServiceArgs) -> Result<()> {
     let stack = open_stack(args, "controller")?;
     let listener = stack.listener(Wake::Controller)?;
     let waitset = ipc::wait_set()?;
-    let wake_me = ipc::Waiter::new(&listener, &waitset)?;
+    let wake_me = Waiter::new(&listener, &waitset)?;
     let measurements = stack.subscriber::<Measurement>()?;
     let estimates = stack.subscriber::<Estimate>()?;
     let commands = stack.publisher::<Command>()?;
@@ -349,22 +410,7 @@ pub fn controller(args: &ServiceArgs) -> Result<()> {
             wake_plant.notify().context("waking the plant")?;
             wake_observer.notify().context("waking the observer")?;
             if let Some(event) = output.event {
-                let text = match event {
-                    ControllerEvent::FallbackEntered(reason) => format!(
-                        "tick {}: falling back to the conservative set point ({reason:?})",
-                        m.tick
-                    ),
-                    ControllerEvent::FallbackLeft => {
-                        format!("tick {}: tracking the estimate again", m.tick)
-                    }
-                };
-                let level = if matches!(event, ControllerEvent::FallbackLeft) {
-                    LogLevel::Info
-                } else {
-                    LogLevel::Warn
-                };
-                log(&logs, m.tick, level, Role::Controller, &text);
-                eprintln!("slipstream-controller: {text}");
+                report_event(&logs, m.tick, event);
             }
         }
         let timeout = wait_until.map_or(IDLE, |t| t.saturating_duration_since(Instant::now()));
@@ -388,15 +434,13 @@ pub fn controller(args: &ServiceArgs) -> Result<()> {
 #[error("stopped by a signal")]
 pub struct Terminated;
 
-/// Exit code of a service stopped by a signal (128 + SIGTERM, as a shell reports it).
-pub const TERMINATED_EXIT_CODE: u8 = 143;
 
 /// Entry point of a service binary.
 pub fn main(role: Role) -> std::process::ExitCode {
     use clap::Parser;
-    die_with_parent();
+    ipc::process::die_with_parent();
     ipc::quiet();
-    let args = crate::spec::ServiceArgs::parse();
+    let args = ServiceArgs::parse();
     let result = match role {
         Role::Plant => plant(&args),
         Role::Estimator => estimator(&args),

@@ -151,6 +151,27 @@ pub fn wait_for_services(child: &Child) -> Vec<(u32, String)> {
     }
 }
 
+/// Waits until the run writing the `--trace` file `path` has completed at least `ticks` ticks
+/// (the observer writes a row per complete tick, in blocks of a few dozen): the state "the
+/// run is under way", instead of a guessed sleep. The 60 s limit only guards a hang.
+pub fn wait_for_ticks(path: &Path, ticks: usize) {
+    let until = Instant::now() + Duration::from_secs(60);
+    loop {
+        let rows = std::fs::read(path)
+            .map(|b| b.iter().filter(|c| **c == b'\n').count().saturating_sub(1))
+            .unwrap_or(0);
+        if rows >= ticks {
+            return;
+        }
+        assert!(
+            Instant::now() < until,
+            "{}: only {rows} of {ticks} ticks after 60 s",
+            path.display()
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
 pub fn wait_with_timeout(mut child: Child, limit: Duration) -> (Output, Duration) {
     let start = Instant::now();
     while child.try_wait().unwrap().is_none() {

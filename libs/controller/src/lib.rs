@@ -2,7 +2,7 @@
 //! output saturation and an actuator lag, or a constant torque in open loop. When the estimate
 //! is stale or invalid it tracks a conservative set point instead and says so.
 
-use slipstream_plant::{MeasurementGuard, Vehicle};
+use slipstream_vehicle::{MeasurementGuard, Vehicle};
 use slipstream_schemas::{Command, Estimate, LoopMode, Measurement};
 
 /// Length of one tick [s].

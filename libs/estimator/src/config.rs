@@ -3,7 +3,7 @@
 use crate::learned::{self, Learned, LearnedConfig, ModelError, NetworkKind};
 use crate::variants::{FixedSetPoint, GroundTruth, OptimalSlipEstimator, Rls, RlsConfig};
 use crate::{Estimator, InverseModelConfig};
-use slipstream_plant::Vehicle;
+use slipstream_vehicle::Vehicle;
 use slipstream_schemas::VariantCode;
 
 /// Everything that defines an estimator: the variant and its settings.

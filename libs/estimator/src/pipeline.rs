@@ -4,7 +4,8 @@ use crate::filters::LowPass;
 use crate::learned::Learned;
 use crate::variants::{EstimatorInput, OptimalSlipEstimator, RawEstimate};
 use crate::{BuildError, EstimatorConfig, InverseModel, InverseModelConfig, SlipFriction};
-use slipstream_plant::{Vehicle, TICK_S};
+use slipstream_schemas::TICK_S;
+use slipstream_vehicle::Vehicle;
 use slipstream_schemas::{Estimate, Measurement, VariantCode};
 
 /// One estimator: what the estimator process, replay and the tests run.
@@ -42,7 +43,7 @@ impl Estimator {
 
     /// Why the last measurement was rejected, if it was (the estimate then holds or is
     /// flagged invalid).
-    pub fn measurement_fault(&self) -> Option<slipstream_plant::MeasurementFault> {
+    pub fn measurement_fault(&self) -> Option<slipstream_vehicle::MeasurementFault> {
         self.inverse.fault()
     }
 

@@ -7,13 +7,10 @@ pub mod faults;
 pub mod friction;
 mod plant;
 mod runway;
-mod vehicle;
 
-pub use faults::{FaultKind, MeasurementFault, MeasurementGuard, SensorFault, Signal};
-pub use friction::{Friction, FrictionError, Optimum};
-pub use plant::{Plant, PlantConfig, PlantError, PlantStatus, SensorNoise, Tick, TICK_NS, TICK_S};
+pub use faults::{FaultKind, SensorFault};
+pub use slipstream_schemas::{TICK_NS, TICK_S};
+pub use slipstream_vehicle::{MeasurementFault, MeasurementGuard, Signal, Vehicle, GRAVITY_MPS2};
+pub use friction::{max_steady_torque_nm, Friction, FrictionError, Optimum};
+pub use plant::{Plant, PlantConfig, PlantError, PlantStatus, SensorNoise, Tick};
 pub use runway::{Basis, Runway, RunwayError, Segment};
-pub use vehicle::Vehicle;
-
-/// Standard gravity [m/s²].
-pub const GRAVITY_MPS2: f64 = 9.81;

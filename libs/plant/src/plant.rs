@@ -1,15 +1,11 @@
 //! The quarter-car plant (paper eq. 1–3) integrated tick by tick.
 
 use crate::faults::{FaultInjector, SensorFault};
-use crate::{Friction, Runway, Vehicle};
+use crate::{Friction, Runway, Vehicle, TICK_NS, TICK_S};
 use rand::{rngs::StdRng, SeedableRng};
 use rand_distr::{Distribution, Normal};
 use slipstream_schemas::{Measurement, Truth};
 
-/// Length of one tick [s].
-pub const TICK_S: f64 = 1e-3;
-/// Length of one tick [ns].
-pub const TICK_NS: u64 = 1_000_000;
 
 /// Slip at or above which the wheel counts as locked.
 const LOCKED_SLIP: f64 = 0.99;

@@ -120,11 +120,31 @@ impl Net {
         h2.matmul(&v[4].t()?)?.broadcast_add(&v[5])
     }
 
+    /// The weights as they are written, subnormals flushed to zero (see [`flush_subnormals`]).
     fn snapshot(&self) -> candle_core::Result<Vec<(Vec<usize>, Vec<f32>)>> {
         self.vars
             .iter()
-            .map(|v| Ok((v.dims().to_vec(), v.flatten_all()?.to_vec1::<f32>()?)))
+            .map(|v| {
+                let mut values = v.flatten_all()?.to_vec1::<f32>()?;
+                slipstream_estimator::learned::flush_subnormals(&mut values);
+                Ok((v.dims().to_vec(), values))
+            })
             .collect()
+    }
+
+    /// Sets every subnormal weight to zero in place. The L2 decay is the only gradient a dead
+    /// ReLU unit's weights get; Adam divides it by its own running size plus ε, so once such a
+    /// weight is below ε / λ it shrinks by a constant factor each step and ends up subnormal
+    /// (46 k of mlp-s's 62.5 k second-layer weights were). A subnormal weight changes no output
+    /// (it is below f32's resolution next to any live term), but multiplying by one costs a
+    /// microcode assist on Intel CPUs, in training and in inference alike.
+    fn flush_subnormals(&self) -> candle_core::Result<()> {
+        for v in &self.vars {
+            let t = v.as_tensor();
+            let keep = t.abs()?.ge(f32::MIN_POSITIVE)?;
+            v.set(&keep.where_cond(t, &t.zeros_like()?)?)?;
+        }
+        Ok(())
     }
 }
 
@@ -223,6 +243,7 @@ pub fn train(
             }
             let loss = (&mse + (l2 * (0.5 * config.weight_decay))?)?;
             optimiser.backward_step(&loss)?;
+            net.flush_subnormals()?;
             loss_sum += f64::from(mse.to_scalar::<f32>()?);
             batches += 1;
         }

@@ -147,11 +147,14 @@ pub fn parse(file: &str, bytes: &[u8]) -> Result<Mlp, ModelError> {
                 found: view.shape().to_vec(),
             });
         }
-        let values = view
+        let mut values: Vec<f32> = view
             .data()
             .chunks_exact(4)
             .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
             .collect();
+        // A file trained elsewhere may hold subnormals: they change no output, and cost a
+        // microcode assist per multiply on Intel CPUs.
+        flush_subnormals(&mut values);
         parts.push(values);
     }
     let dropout = read_dropout(file, bytes)?;
@@ -159,6 +162,15 @@ pub fn parse(file: &str, bytes: &[u8]) -> Result<Mlp, ModelError> {
     let mut next = || parts.next().unwrap_or_default();
     let (w1, b1, w2, b2, w3, b3) = (next(), next(), next(), next(), next(), next());
     Ok(Mlp::from_parts(w1, b1, w2, b2, w3, b3[0], dropout))
+}
+
+/// Sets every subnormal value to zero (keeping its sign): what flush-to-zero hardware does.
+pub fn flush_subnormals(values: &mut [f32]) {
+    for v in values {
+        if v.is_subnormal() {
+            *v = 0.0_f32.copysign(*v);
+        }
+    }
 }
 
 fn read_dropout(file: &str, bytes: &[u8]) -> Result<f32, ModelError> {
@@ -178,5 +190,70 @@ fn read_dropout(file: &str, bytes: &[u8]) -> Result<f32, ModelError> {
             file: file.to_owned(),
             value,
         }),
+    }
+}
+
+#[cfg(test)]
+mod subnormal_tests {
+    use super::*;
+
+    fn raw_values(bytes: &[u8]) -> Vec<f32> {
+        let tensors = SafeTensors::deserialize(bytes).unwrap();
+        tensors
+            .tensors()
+            .into_iter()
+            .flat_map(|(_, view)| {
+                view.data()
+                    .chunks_exact(4)
+                    .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                    .collect::<Vec<_>>()
+            })
+            .collect()
+    }
+
+    #[test]
+    fn no_shipped_weight_is_subnormal() {
+        for (name, bytes) in [("mlp-s", SHIPPED_MLP_S), ("mlp-d", SHIPPED_MLP_D)] {
+            let values = raw_values(bytes);
+            assert!(values.len() > 80_000, "{name}: {} values", values.len());
+            let subnormal = values.iter().filter(|v| v.is_subnormal()).count();
+            assert_eq!(subnormal, 0, "{name}: {subnormal} subnormal weights");
+        }
+    }
+
+    #[test]
+    fn subnormal_weights_change_no_output_and_are_flushed_at_load() {
+        let mut net = load(NetworkKind::Standard, &ModelSource::Shipped).unwrap();
+        // The same network with every zero weight made the smallest subnormals, as training
+        // left them before they were flushed.
+        let tiny = |w: &[f32]| -> Vec<f32> {
+            w.iter()
+                .enumerate()
+                .map(|(i, &x)| if x == 0.0 { f32::from_bits(1 + (i as u32 % 1000)) } else { x })
+                .collect()
+        };
+        let mut dirty = Mlp::from_parts(
+            tiny(&net.w1),
+            net.b1.clone(),
+            tiny(&net.w2),
+            net.b2.clone(),
+            tiny(&net.w3),
+            net.b3,
+            net.dropout,
+        );
+        assert!(dirty.w2.iter().any(|w| w.is_subnormal()));
+        for k in 0..50 {
+            let window: Vec<f32> = (0..INPUT)
+                .map(|i| {
+                    let slip = 0.002 * (i / 2 + k) as f32;
+                    if i % 2 == 0 { slip } else { 0.8 * slip / (0.05 + slip) }
+                })
+                .collect();
+            assert_eq!(net.forward(&window).to_bits(), dirty.forward(&window).to_bits());
+        }
+        let mut values = vec![f32::from_bits(3), -f32::from_bits(7), 1.0, f32::MIN_POSITIVE];
+        flush_subnormals(&mut values);
+        assert_eq!(values, [0.0, -0.0, 1.0, f32::MIN_POSITIVE]);
+        assert!(values[1].is_sign_negative());
     }
 }

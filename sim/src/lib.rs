@@ -8,7 +8,7 @@ use slipstream_controller::{
 use slipstream_estimator::{BuildError, EstimatorConfig, Rmse};
 use slipstream_plant::{Plant, PlantError, PlantStatus};
 use slipstream_scenarios::Scenario;
-use slipstream_schemas::{Command, Estimate, LoopMode, Measurement, Truth};
+use slipstream_schemas::{Command, Estimate, LoopMode, Measurement, Truth, VariantCode};
 
 /// Everything one run needs.
 #[derive(Debug, Clone)]
@@ -84,9 +84,9 @@ pub struct TickRecord {
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct RunSummary {
     pub scenario: String,
-    pub estimator: String,
+    pub estimator: VariantCode,
     #[serde(rename = "loop")]
-    pub loop_mode: String,
+    pub loop_mode: LoopMode,
     pub controller: String,
     pub seed: u64,
     /// Ticks executed (commands applied).
@@ -132,8 +132,8 @@ impl SummaryBuilder {
     ) -> RunSummary {
         RunSummary {
             scenario: config.scenario.name.clone(),
-            estimator: config.estimator.variant.name().to_owned(),
-            loop_mode: config.loop_mode().name().to_owned(),
+            estimator: config.estimator.variant,
+            loop_mode: config.loop_mode(),
             controller: config.controller_profile.name.to_owned(),
             seed: config.seed(),
             ticks: self.ticks,
@@ -182,33 +182,4 @@ pub fn run_with(
 /// Runs the scenario to its end.
 pub fn run(config: &RunConfig) -> Result<RunSummary, SimError> {
     run_with(config, |_| {})
-}
-
-/// Header of the per-tick CSV trace.
-pub const TRACE_HEADER: &str = "t_s,position_m,speed_mps,slip,friction,optimal_slip,surface,\
-slip_hat,friction_hat,optimal_slip_hat,raw_optimal_slip_hat,sigma,torque_nm,set_point,fallback";
-
-/// One tick as a CSV row of [`TRACE_HEADER`]; floats print as their shortest exact form, so two
-/// traces are equal as text exactly when the runs are equal bit for bit.
-pub fn write_trace_row(out: &mut impl std::io::Write, r: &TickRecord) -> std::io::Result<()> {
-    let (t, e, c) = (&r.truth, &r.estimate, &r.command);
-    writeln!(
-        out,
-        "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
-        t.t_ns as f64 * 1e-9,
-        t.position_m,
-        t.speed_mps,
-        t.slip,
-        t.friction,
-        t.optimal_slip,
-        t.surface,
-        e.slip,
-        e.friction,
-        e.optimal_slip,
-        e.raw_optimal_slip,
-        e.sigma,
-        c.torque_nm,
-        c.set_point,
-        c.fallback
-    )
 }

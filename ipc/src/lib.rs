@@ -1,4 +1,8 @@
-//! The thin IPC layer: iceoryx2 ports of a run's namespace, wake-ups, dead-node cleanup.
+//! The thin IPC layer, and the only crate of the stack that names iceoryx2: ports of a run's
+//! namespace, wake-ups and the wait strategies, dead-node cleanup, and the process set-up the
+//! services and the recorder share.
+
+pub mod process;
 
 use anyhow::{anyhow, Result};
 use iceoryx2::node::NodeCleanupFailure;
@@ -13,6 +17,12 @@ use std::time::{Duration, Instant};
 
 /// The iceoryx2 service flavour: inter-process, shared memory.
 pub type Ipc = ipc::Service;
+/// A publisher of one channel's samples.
+pub type Pub<T> = Publisher<Ipc, T, ()>;
+/// A subscriber to one channel's samples.
+pub type Sub<T> = Subscriber<Ipc, T, ()>;
+/// The sending end of a wake-up event.
+pub type Notify = Notifier<Ipc>;
 
 /// Subscribers' queue: deep enough that no process ever waits on a slow reader in normal
 /// operation; when one does fall behind, the publisher waits (nothing is dropped).

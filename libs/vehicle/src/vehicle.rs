@@ -63,17 +63,4 @@ impl Vehicle {
     pub fn slip(&self, speed_mps: f64, wheel_speed_radps: f64) -> f64 {
         1.0 - self.wheel_radius_m * wheel_speed_radps / speed_mps
     }
-
-    /// The largest constant brake torque under which the wheel settles at a stable slip rather
-    /// than locking: in quasi-steady braking (λ̇ = 0) the wheel needs
-    /// T = μ(λ) F_z (r + J (1 − λ) / (M r)), and the peak of that over λ is the limit.
-    pub fn max_steady_torque_nm(&self, friction: &crate::Friction) -> f64 {
-        let torque = |slip: f64| {
-            friction.mu(slip)
-                * self.normal_force_n
-                * (self.wheel_radius_m
-                    + self.wheel_inertia_kgm2 * (1.0 - slip) / (self.mass_kg * self.wheel_radius_m))
-        };
-        crate::friction::numeric_argmax(torque, 0.0, 1.0).friction
-    }
 }

@@ -1,16 +1,21 @@
 //! What every process of a run is told: the same arguments, so each builds the same run.
 
-use anyhow::{Context, Result};
+use anyhow::{anyhow, Result};
 use slipstream_controller::ControllerProfile;
 use slipstream_estimator::learned::{ModelSource, WindowOrder};
 use slipstream_estimator::EstimatorConfig;
 use slipstream_schemas::{LoopMode, VariantCode};
 use slipstream_sim::RunConfig;
+use std::sync::LazyLock;
+
+/// The estimator `sim` and `run` use when none is named.
+pub const DEFAULT_ESTIMATOR: VariantCode = VariantCode::Kal;
 
 /// How the plant paces ticks (SPEC §4).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Mode {
+    #[default]
     /// The plant waits for command k before integrating: as fast as the chain allows, deterministic.
     Lockstep,
     /// 1 kHz on the wall clock; a command that misses its deadline is replaced by the previous one.
@@ -26,24 +31,47 @@ impl Mode {
     }
 }
 
-/// The run, as command-line arguments shared by the launcher and the services.
+/// A controller gains profile on the command line: one of [`ControllerProfile::ALL`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ControllerArg(pub ControllerProfile);
+
+static PROFILES: LazyLock<Vec<ControllerArg>> =
+    LazyLock::new(|| ControllerProfile::ALL.iter().copied().map(ControllerArg).collect());
+
+impl clap::ValueEnum for ControllerArg {
+    fn value_variants<'a>() -> &'a [Self] {
+        &PROFILES
+    }
+
+    fn to_possible_value(&self) -> Option<clap::builder::PossibleValue> {
+        Some(clap::builder::PossibleValue::new(self.0.name))
+    }
+}
+
+impl Default for ControllerArg {
+    fn default() -> Self {
+        Self(ControllerProfile::DEFAULT)
+    }
+}
+
+/// The run, as command-line arguments shared by `sim`, `run`, the services and replay.
 #[derive(Debug, Clone, clap::Args)]
 pub struct RunSpec {
     /// Scenario: a suite name (see `slipstream scenarios`) or a path to a TOML file.
     #[arg(long, default_value = "dws")]
     pub scenario: String,
     /// Estimator variant.
-    #[arg(long, default_value = "kal")]
-    pub estimator: String,
+    #[arg(long, value_enum, default_value_t = DEFAULT_ESTIMATOR)]
+    pub estimator: VariantCode,
     /// Closed loop (PI on the estimate) or open loop (constant torque); the scenario's by default.
-    #[arg(long = "loop", value_parser = parse_loop)]
+    #[arg(long = "loop", value_enum)]
     pub loop_mode: Option<LoopMode>,
     /// Sensor-noise seed; the scenario's by default.
     #[arg(long)]
     pub seed: Option<u64>,
-    /// Controller gains profile (`tuned` or `authors`).
-    #[arg(long, default_value = ControllerProfile::DEFAULT.name)]
-    pub controller: String,
+    /// Controller gains profile.
+    #[arg(long, value_enum, default_value_t = ControllerArg::default())]
+    pub controller: ControllerArg,
     /// Folder with mlp-s.safetensors and mlp-d.safetensors; the shipped models by default.
     #[arg(long, value_name = "DIR")]
     pub models: Option<std::path::PathBuf>,
@@ -52,27 +80,31 @@ pub struct RunSpec {
     pub sort_window: bool,
 }
 
-fn parse_loop(s: &str) -> Result<LoopMode, String> {
-    LoopMode::from_name(s).map_err(|e| e.to_string())
+impl std::fmt::Display for ControllerArg {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.0.name)
+    }
 }
 
 impl RunSpec {
-    /// The variant, or an error listing the valid ones.
-    pub fn variant(&self) -> Result<VariantCode> {
-        let available = EstimatorConfig::available_names().join(", ");
-        VariantCode::from_name(&self.estimator)
-            .ok()
-            .filter(|v| EstimatorConfig::available().contains(v))
-            .ok_or_else(|| {
-                anyhow::anyhow!("unknown estimator `{}`; valid: {available}", self.estimator)
-            })
+    /// The default run of `variant` on `scenario`.
+    pub fn new(scenario: &str, variant: VariantCode) -> Self {
+        Self {
+            scenario: scenario.to_owned(),
+            estimator: variant,
+            loop_mode: None,
+            seed: None,
+            controller: ControllerArg::default(),
+            models: None,
+            sort_window: false,
+        }
     }
 
     /// The run configuration every process builds from the same arguments.
     pub fn run_config(&self) -> Result<RunConfig> {
         let scenario = slipstream_scenarios::load(&self.scenario)?;
-        let mut config = RunConfig::new(scenario, self.estimator_config(self.variant()?));
-        config.controller_profile = ControllerProfile::from_name(&self.controller)?;
+        let mut config = RunConfig::new(scenario, self.estimator_config(self.estimator));
+        config.controller_profile = self.controller.0;
         config.loop_mode = self.loop_mode;
         config.seed = self.seed;
         Ok(config)
@@ -101,7 +133,7 @@ impl RunSpec {
         use clap::Parser;
         let parsed =
             Spec::try_parse_from(std::iter::once("run".to_owned()).chain(args.iter().cloned()))
-                .map_err(|e| anyhow::anyhow!("bad run arguments {args:?}: {e}"))?;
+                .map_err(|e| anyhow!("bad run arguments {args:?}: {e}"))?;
         Ok(parsed.spec)
     }
 
@@ -111,9 +143,9 @@ impl RunSpec {
             "--scenario".to_owned(),
             self.scenario.clone(),
             "--estimator".to_owned(),
-            self.estimator.clone(),
+            self.estimator.name().to_owned(),
             "--controller".to_owned(),
-            self.controller.clone(),
+            self.controller.0.name.to_owned(),
         ];
         if let Some(mode) = self.loop_mode {
             args.extend(["--loop".to_owned(), mode.name().to_owned()]);
@@ -131,23 +163,27 @@ impl RunSpec {
     }
 }
 
-/// Arguments of a service process: the run plus where its services live.
-#[derive(Debug, Clone, clap::Parser)]
-pub struct ServiceArgs {
-    #[command(flatten)]
-    pub spec: RunSpec,
-    /// Namespace of the run's iceoryx2 services.
-    #[arg(long)]
-    pub namespace: String,
-    #[arg(long, value_enum, default_value = "lockstep")]
-    pub mode: Mode,
-    /// Processes that read every channel (the launcher's observer, the recorder).
-    #[arg(long, default_value_t = 1)]
-    pub observers: usize,
-}
+#[cfg(test)]
+mod tests {
+    use super::*;
 
-impl ServiceArgs {
-    pub fn config(&self) -> Result<RunConfig> {
-        self.spec.run_config().context("building the run")
+    #[test]
+    fn arguments_round_trip() {
+        let mut spec = RunSpec::new("wdw", VariantCode::Rls);
+        spec.seed = Some(9);
+        spec.loop_mode = Some(LoopMode::Open);
+        spec.controller = ControllerArg(ControllerProfile::AUTHORS);
+        spec.sort_window = true;
+        let back = RunSpec::from_args(&spec.to_args()).unwrap();
+        assert_eq!(back.to_args(), spec.to_args());
+        assert_eq!(back.estimator, VariantCode::Rls);
+        assert_eq!(back.controller, spec.controller);
+    }
+
+    #[test]
+    fn an_unknown_estimator_names_the_valid_ones() {
+        let err = RunSpec::from_args(&["--estimator".into(), "lstm".into()]).unwrap_err();
+        let text = format!("{err:#}");
+        assert!(text.contains("lstm") && text.contains("kal"), "{text}");
     }
 }

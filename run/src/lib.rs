@@ -1,0 +1,9 @@
+//! What a run is, shared by the command line, the service processes, the recorder's manifest
+//! and replay: the run's arguments ([`RunSpec`]), the pacing [`Mode`], and the [`Manifest`]
+//! kept in every recording. No IPC here: replay reads recordings without linking iceoryx2.
+
+pub mod manifest;
+pub mod spec;
+
+pub use manifest::{sha256_hex, Manifest, ManifestError};
+pub use spec::{ControllerArg, Mode, RunSpec, DEFAULT_ESTIMATOR};

@@ -1,0 +1,83 @@
+//! The crate graph keeps its promises: the main build links no training stack, replay links no
+//! IPC, the recorder links the IPC layer and not the services, the algorithm libraries link no
+//! simulator, and only the IPC layer (and the sample types' derive) names iceoryx2.
+
+use std::process::Command;
+
+/// `cargo tree` of `package`'s normal dependencies with its default features, one crate name
+/// per line.
+fn tree(package: &str, extra: &[&str]) -> Vec<String> {
+    let out = Command::new(env!("CARGO"))
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .args(["tree", "--offline", "--locked", "-e", "normal", "--prefix", "none"])
+        .args(["--format", "{p}", "-p", package])
+        .args(extra)
+        .output()
+        .expect("cargo tree runs");
+    assert!(
+        out.status.success(),
+        "cargo tree -p {package}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout)
+        .unwrap()
+        .lines()
+        .filter_map(|l| l.split_whitespace().next().map(str::to_owned))
+        .collect()
+}
+
+fn links(package: &str, dependency: &str) -> bool {
+    tree(package, &[]).iter().any(|c| c == dependency)
+}
+
+#[test]
+fn default_binaries_link_no_candle() {
+    for package in ["slipstream", "slipstream-services", "slipstream-recorder"] {
+        assert!(!links(package, "candle-core"), "{package} links candle-core");
+    }
+    // The feature does bring it, so the check above looks where candle would be.
+    assert!(tree("slipstream", &["--features", "train"])
+        .iter()
+        .any(|c| c == "candle-core"));
+}
+
+#[test]
+fn replay_links_no_iceoryx2_and_the_recorder_no_services() {
+    assert!(!links("slipstream-replay", "iceoryx2"));
+    assert!(!links("slipstream-replay", "slipstream-ipc"));
+    assert!(!links("slipstream-recorder", "slipstream-services"));
+    assert!(links("slipstream-recorder", "slipstream-ipc"));
+}
+
+#[test]
+fn estimator_and_controller_link_no_simulator() {
+    for package in ["slipstream-estimator", "slipstream-controller"] {
+        let deps = tree(package, &[]);
+        assert!(!deps.iter().any(|c| c == "slipstream-plant"), "{package}: {deps:?}");
+        assert!(deps.iter().any(|c| c == "slipstream-vehicle"), "{package}: {deps:?}");
+    }
+}
+
+#[test]
+fn only_the_ipc_layer_names_iceoryx2() {
+    let out = Command::new(env!("CARGO"))
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .args(["tree", "--offline", "--locked", "-e", "normal", "--workspace"])
+        .args(["--prefix", "none", "--format", "{p}", "-i", "iceoryx2", "--depth", "1"])
+        .output()
+        .expect("cargo tree runs");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let dependents: Vec<String> = String::from_utf8(out.stdout)
+        .unwrap()
+        .lines()
+        .filter_map(|l| l.split_whitespace().next().map(str::to_owned))
+        .filter(|c| c != "iceoryx2")
+        .collect();
+    assert!(!dependents.is_empty());
+    for crate_name in &dependents {
+        assert!(
+            crate_name == "slipstream-ipc" || crate_name == "slipstream-schemas",
+            "{crate_name} depends on iceoryx2 directly: {dependents:?}"
+        );
+    }
+}
