@@ -112,6 +112,7 @@ fn inject(dir: &Path, mode: &str, victim: &str, fault: Fault, at_tick: usize) ->
     }
     let (out, _) = wait_with_timeout(launcher, Duration::from_secs(90));
     let stopped_after = injected.elapsed();
+    println!("{what}: ended {stopped_after:?} after the fault");
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(!stderr.contains("panicked"), "{what}: {stderr}");
 
@@ -134,6 +135,8 @@ fn inject(dir: &Path, mode: &str, victim: &str, fault: Fault, at_tick: usize) ->
             };
             assert!(stderr.contains(how), "{what}: {stderr}");
             assert!(
+                // A death stops the run promptly: bounded far above the typical time on a
+                // loaded 2-core machine (BENCHMARKS.md, "Reaction times").
                 stopped_after < Duration::from_secs(3),
                 "{what}: the stack took {stopped_after:?} to stop"
             );

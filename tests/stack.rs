@@ -176,6 +176,7 @@ fn killing_a_service_stops_the_stack_and_the_next_run_is_clean() {
             .unwrap();
         let (out, _) = wait_with_timeout(launcher, Duration::from_secs(5));
         let stopped_after = killed.elapsed();
+        println!("{victim} killed: the stack stopped after {stopped_after:?}");
         let stderr = String::from_utf8_lossy(&out.stderr);
         assert!(!out.status.success(), "{victim}: {stderr}");
         assert!(
@@ -185,6 +186,8 @@ fn killing_a_service_stops_the_stack_and_the_next_run_is_clean() {
             "{victim}: {stderr}"
         );
         assert!(
+            // A promise to users (a death stops the run at once), bounded far above the
+            // typical time on a loaded 2-core machine (BENCHMARKS.md, "Reaction times").
             stopped_after < Duration::from_secs(2),
             "{victim}: the stack took {stopped_after:?} to stop"
         );
@@ -241,6 +244,9 @@ fn sigint_shuts_everything_down_within_a_second() {
             .status()
             .unwrap();
         let (out, _) = wait_with_timeout(launcher, Duration::from_secs(5));
+        println!("{signal}: the stack stopped after {:?}", sent.elapsed());
+        // The README's promise (within a second of Ctrl-C or SIGTERM); typical times are
+        // in BENCHMARKS.md, "Reaction times".
         assert!(
             sent.elapsed() < Duration::from_secs(1),
             "{signal}: took {:?}",
