@@ -174,7 +174,10 @@ fn main() {
         "{:<8} {:>8} {:>10} {:>12} {:>12} {:>14}",
         "variant", "ticks", "ticks/s", "tick p50 µs", "tick p99 µs", "hop p50 ≈ µs"
     );
-    for estimator in [slipstream_schemas::VariantCode::Rls, slipstream_schemas::VariantCode::Kal] {
+    for estimator in [
+        slipstream_schemas::VariantCode::Rls,
+        slipstream_schemas::VariantCode::Kal,
+    ] {
         let spec = slipstream_services::RunSpec::new("s", estimator);
         let s = slipstream_services::launch(&spec, slipstream_services::LaunchOptions::default())
             .unwrap();

@@ -5,8 +5,8 @@
 //! and replaying each variant alone, and `mlp-d` + `kal` together (which share their passes).
 
 use slipstream_estimator::EstimatorConfig;
-use slipstream_schemas::VariantCode;
 use slipstream_run::{Manifest, Mode, RunSpec};
+use slipstream_schemas::VariantCode;
 use std::time::Instant;
 
 fn main() {

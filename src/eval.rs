@@ -98,8 +98,8 @@ fn default_variants(loop_mode: LoopMode) -> Vec<VariantCode> {
     }
 }
 
-pub fn run(args: EvalArgs) -> Result<()> {
-    let loop_mode = args.loop_mode;
+/// The suite's scenarios, or the ones named (each checked to load).
+fn scenarios(args: &EvalArgs) -> Result<Vec<String>> {
     let scenarios: Vec<String> = if args.scenarios.is_empty() {
         slipstream_scenarios::SUITE
             .iter()
@@ -111,20 +111,32 @@ pub fn run(args: EvalArgs) -> Result<()> {
     for s in &scenarios {
         slipstream_scenarios::load(s).with_context(|| format!("scenario `{s}`"))?;
     }
-    let variants = if args.estimators.is_empty() {
-        default_variants(loop_mode)
-    } else {
-        variants(&args.estimators)?
-    };
+    Ok(scenarios)
+}
+
+/// The report's folder and its `mcap/` and `plots/`, created.
+fn output_dirs(args: &EvalArgs) -> Result<(PathBuf, PathBuf, PathBuf)> {
     let out = args
         .out
         .clone()
-        .unwrap_or_else(|| PathBuf::from(format!("runs/eval-{}", loop_mode.name())));
+        .unwrap_or_else(|| PathBuf::from(format!("runs/eval-{}", args.loop_mode.name())));
     let recordings = out.join("mcap");
     let plots = out.join("plots");
     for dir in [&out, &recordings, &plots] {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     }
+    Ok((out, recordings, plots))
+}
+
+pub fn run(args: EvalArgs) -> Result<()> {
+    let loop_mode = args.loop_mode;
+    let scenarios = scenarios(&args)?;
+    let variants = if args.estimators.is_empty() {
+        default_variants(loop_mode)
+    } else {
+        variants(&args.estimators)?
+    };
+    let (out, recordings, plots) = output_dirs(&args)?;
     let learning = learning_card(args.models.as_deref())?;
 
     let jobs: Vec<(String, VariantCode)> = scenarios
@@ -200,15 +212,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
         learning,
         wall_s: started.elapsed().as_secs_f64(),
     };
-    std::fs::write(
-        out.join("report.json"),
-        serde_json::to_string_pretty(&report)? + "\n",
-    )
-    .context("writing report.json")?;
-    let figures = figures(&report, &out, &plots);
-    let markdown = markdown(&report, &figures);
-    std::fs::write(out.join("report.md"), &markdown).context("writing report.md")?;
-    crate::emit(&markdown)?;
+    write_report(&report, &out, &plots)?;
     eprintln!(
         "{} runs in {:.1} s; report in {}",
         report.rows.len(),
@@ -219,6 +223,19 @@ pub fn run(args: EvalArgs) -> Result<()> {
         bail!("{} of {} runs failed", report.errors.len(), jobs.len());
     }
     Ok(())
+}
+
+/// `report.json`, the figures and `report.md`, which also goes to stdout.
+fn write_report(report: &Report, out: &Path, plots: &Path) -> Result<()> {
+    std::fs::write(
+        out.join("report.json"),
+        serde_json::to_string_pretty(report)? + "\n",
+    )
+    .context("writing report.json")?;
+    let figures = figures(report, out, plots);
+    let markdown = markdown(report, &figures);
+    std::fs::write(out.join("report.md"), &markdown).context("writing report.md")?;
+    crate::emit(&markdown)
 }
 
 fn one_run(

@@ -13,7 +13,12 @@ pub struct ReplayArgs {
     #[arg(required = true, value_name = "FILE.mcap")]
     files: Vec<PathBuf>,
     /// Variants to replay, comma separated.
-    #[arg(long, value_enum, value_delimiter = ',', default_value = "rls,mlp-s,mlp-d,kal")]
+    #[arg(
+        long,
+        value_enum,
+        value_delimiter = ',',
+        default_value = "rls,mlp-s,mlp-d,kal"
+    )]
     estimators: Vec<VariantCode>,
     /// Print one JSON object instead of the table.
     #[arg(long)]

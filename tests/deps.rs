@@ -9,7 +9,15 @@ use std::process::Command;
 fn tree(package: &str, extra: &[&str]) -> Vec<String> {
     let out = Command::new(env!("CARGO"))
         .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .args(["tree", "--offline", "--locked", "-e", "normal", "--prefix", "none"])
+        .args([
+            "tree",
+            "--offline",
+            "--locked",
+            "-e",
+            "normal",
+            "--prefix",
+            "none",
+        ])
         .args(["--format", "{p}", "-p", package])
         .args(extra)
         .output()
@@ -33,7 +41,10 @@ fn links(package: &str, dependency: &str) -> bool {
 #[test]
 fn default_binaries_link_no_candle() {
     for package in ["slipstream", "slipstream-services", "slipstream-recorder"] {
-        assert!(!links(package, "candle-core"), "{package} links candle-core");
+        assert!(
+            !links(package, "candle-core"),
+            "{package} links candle-core"
+        );
     }
     // The feature does bring it, so the check above looks where candle would be.
     assert!(tree("slipstream", &["--features", "train"])
@@ -53,8 +64,14 @@ fn replay_links_no_iceoryx2_and_the_recorder_no_services() {
 fn estimator_and_controller_link_no_simulator() {
     for package in ["slipstream-estimator", "slipstream-controller"] {
         let deps = tree(package, &[]);
-        assert!(!deps.iter().any(|c| c == "slipstream-plant"), "{package}: {deps:?}");
-        assert!(deps.iter().any(|c| c == "slipstream-vehicle"), "{package}: {deps:?}");
+        assert!(
+            !deps.iter().any(|c| c == "slipstream-plant"),
+            "{package}: {deps:?}"
+        );
+        assert!(
+            deps.iter().any(|c| c == "slipstream-vehicle"),
+            "{package}: {deps:?}"
+        );
     }
 }
 
@@ -62,11 +79,24 @@ fn estimator_and_controller_link_no_simulator() {
 fn only_the_ipc_layer_names_iceoryx2() {
     let out = Command::new(env!("CARGO"))
         .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .args(["tree", "--offline", "--locked", "-e", "normal", "--workspace"])
-        .args(["--prefix", "none", "--format", "{p}", "-i", "iceoryx2", "--depth", "1"])
+        .args([
+            "tree",
+            "--offline",
+            "--locked",
+            "-e",
+            "normal",
+            "--workspace",
+        ])
+        .args([
+            "--prefix", "none", "--format", "{p}", "-i", "iceoryx2", "--depth", "1",
+        ])
         .output()
         .expect("cargo tree runs");
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let dependents: Vec<String> = String::from_utf8(out.stdout)
         .unwrap()
         .lines()

@@ -87,7 +87,10 @@ fn every_estimator_and_the_controller_ride_through_every_sensor_fault() {
                 // new level once physics allows it (no estimator can tell it from a real
                 // change): the first ticks of the offset, at least, fall back.
                 let rejected = wrong.iter().take_while(|r| r.command.fallback == 1).count();
-                assert!(rejected >= 5, "{what}: only {rejected} ticks of the jump rejected");
+                assert!(
+                    rejected >= 5,
+                    "{what}: only {rejected} ticks of the jump rejected"
+                );
             } else {
                 let fallback = wrong.iter().filter(|r| r.command.fallback == 1).count();
                 assert!(

@@ -1,9 +1,9 @@
 //! What a process of the stack asks of the operating system: to end with its launcher, to be
 //! scheduled ahead of ordinary work, to stop a child.
 
+use nix::errno::Errno;
 use nix::sys::mman::{mlockall, MlockAllFlags};
 use nix::sys::signal::{kill, Signal};
-use nix::errno::Errno;
 use nix::unistd::{getppid, Pid};
 
 /// Environment variable in which the launcher tells a child its pid, for [`die_with_parent`].

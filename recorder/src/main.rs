@@ -3,8 +3,8 @@
 
 use anyhow::{Context, Result};
 use clap::Parser;
-use slipstream_recorder::{Recorder, TOPICS};
 use slipstream_ipc::{self as ipc, Stack, Wake};
+use slipstream_recorder::{Recorder, TOPICS};
 use slipstream_run::Manifest;
 use std::collections::BTreeMap;
 use std::path::PathBuf;

@@ -14,9 +14,9 @@ pub use read::{parse, read, ReadError, Recording};
 
 use anyhow::{anyhow, bail, Context, Result};
 use slipstream_estimator::{Bank, EstimatorConfig, Rmse};
-use slipstream_vehicle::Vehicle;
-use slipstream_schemas::{Estimate, Sample, VariantCode};
 use slipstream_run::{Manifest, RunSpec};
+use slipstream_schemas::{Estimate, Sample, VariantCode};
+use slipstream_vehicle::Vehicle;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -217,8 +217,10 @@ pub fn verify(recording: &Recording) -> Result<Verification> {
 pub fn write_mcap(recording: &Recording, series: &[Series], out: &Path) -> Result<()> {
     let file =
         std::fs::File::create(out).with_context(|| format!("cannot create {}", out.display()))?;
-    let options =
-        slipstream_recorder::write_options(concat!("slipstream-replay ", env!("CARGO_PKG_VERSION")));
+    let options = slipstream_recorder::write_options(concat!(
+        "slipstream-replay ",
+        env!("CARGO_PKG_VERSION")
+    ));
     let mut writer = options.create(std::io::BufWriter::new(file))?;
     for record in mcap::read::LinearReader::new(&recording.bytes)? {
         if let mcap::records::Record::Metadata(m) = record? {

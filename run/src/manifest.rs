@@ -129,15 +129,18 @@ impl Manifest {
     pub fn from_metadata(m: &BTreeMap<String, String>) -> Result<Self, ManifestError> {
         let text = |field: &'static str| m.get(field).cloned().ok_or(ManifestError::Missing(field));
         let number = |field: &'static str| -> Result<u64, ManifestError> {
-            text(field)?.parse().map_err(|e: std::num::ParseIntError| ManifestError::Bad {
-                field,
-                reason: e.to_string(),
-            })
+            text(field)?
+                .parse()
+                .map_err(|e: std::num::ParseIntError| ManifestError::Bad {
+                    field,
+                    reason: e.to_string(),
+                })
         };
-        let run_args = serde_json::from_str(&text("run_args")?).map_err(|e| ManifestError::Bad {
-            field: "run_args",
-            reason: e.to_string(),
-        })?;
+        let run_args =
+            serde_json::from_str(&text("run_args")?).map_err(|e| ManifestError::Bad {
+                field: "run_args",
+                reason: e.to_string(),
+            })?;
         Ok(Self {
             software: text("software")?,
             scenario: text("scenario")?,

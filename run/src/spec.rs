@@ -35,8 +35,13 @@ impl Mode {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ControllerArg(pub ControllerProfile);
 
-static PROFILES: LazyLock<Vec<ControllerArg>> =
-    LazyLock::new(|| ControllerProfile::ALL.iter().copied().map(ControllerArg).collect());
+static PROFILES: LazyLock<Vec<ControllerArg>> = LazyLock::new(|| {
+    ControllerProfile::ALL
+        .iter()
+        .copied()
+        .map(ControllerArg)
+        .collect()
+});
 
 impl clap::ValueEnum for ControllerArg {
     fn value_variants<'a>() -> &'a [Self] {

@@ -79,7 +79,8 @@ impl Scenario {
     /// wheel on the initial surface, less the scenario's margin.
     pub fn open_loop_torque_nm(&self) -> f64 {
         let initial = &self.runway.segments()[0].friction;
-        self.open_loop_torque_fraction * slipstream_plant::max_steady_torque_nm(&self.vehicle, initial)
+        self.open_loop_torque_fraction
+            * slipstream_plant::max_steady_torque_nm(&self.vehicle, initial)
     }
 }
 

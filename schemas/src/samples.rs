@@ -212,11 +212,20 @@ mod tests {
     fn formatted_log_equals_the_built_one_and_is_cut_at_capacity() {
         use crate::{LogLevel, Role};
         let built = Log::new(3, 4, LogLevel::Warn, Role::Plant, "tick 3: 12.5 N·m");
-        let formatted = Log::format(3, 4, LogLevel::Warn, Role::Plant, format_args!("tick {}: {:.1} N·m", 3, 12.5));
+        let formatted = Log::format(
+            3,
+            4,
+            LogLevel::Warn,
+            Role::Plant,
+            format_args!("tick {}: {:.1} N·m", 3, 12.5),
+        );
         assert_eq!(formatted.text(), built.text());
         let long = "é".repeat(LOG_TEXT_CAPACITY);
         let cut = Log::format(0, 0, LogLevel::Info, Role::Plant, format_args!("{long}"));
-        assert_eq!(cut.text(), Log::new(0, 0, LogLevel::Info, Role::Plant, &long).text());
+        assert_eq!(
+            cut.text(),
+            Log::new(0, 0, LogLevel::Info, Role::Plant, &long).text()
+        );
         assert!(cut.text().len() <= LOG_TEXT_CAPACITY && cut.text().len() + 1 >= LOG_TEXT_CAPACITY);
     }
 

@@ -356,7 +356,10 @@ pub fn launch(spec: &RunSpec, options: LaunchOptions) -> Result<StackSummary> {
     let mut children: Vec<(Role, Child)> = Vec::new();
     if let (Some(out), Some(binary)) = (&options.record, &recorder_binary) {
         let manifest = Manifest::new(spec, &config, options.mode, start_epoch_ns);
-        children.push((Role::Recorder, spawn_recorder(binary, out, &namespace, &manifest)?));
+        children.push((
+            Role::Recorder,
+            spawn_recorder(binary, out, &namespace, &manifest)?,
+        ));
     }
     spawn_services(spec, options.mode, &namespace, observers, &mut children)?;
 
@@ -382,7 +385,9 @@ pub fn launch(spec: &RunSpec, options: LaunchOptions) -> Result<StackSummary> {
     if let Err(e) = outcome {
         let e = anyhow::Error::from(e);
         return Err(if cleaned > 0 {
-            e.context(format!("removed the shared memory of {cleaned} dead node(s)"))
+            e.context(format!(
+                "removed the shared memory of {cleaned} dead node(s)"
+            ))
         } else {
             e
         });

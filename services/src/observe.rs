@@ -72,7 +72,11 @@ impl Pending {
         drop_before(&mut self.measurements, k, |s| s.tick);
         drop_before(&mut self.truths, k, |s| s.tick);
         drop_before(&mut self.estimates, k, |s| s.tick);
-        match (self.measurements.front(), self.truths.front(), self.estimates.front()) {
+        match (
+            self.measurements.front(),
+            self.truths.front(),
+            self.estimates.front(),
+        ) {
             (Some(m), Some(t), Some(e)) if m.tick == k && t.tick == k && e.tick == k => {
                 let record = TickRecord {
                     measurement: *m,

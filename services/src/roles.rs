@@ -3,7 +3,7 @@
 use anyhow::{bail, Context, Result};
 use slipstream_controller::{ControllerEvent, SlipController};
 use slipstream_ipc::process::TERMINATED_EXIT_CODE;
-use slipstream_ipc::{self as ipc, Pub, Stack, Wake, Waiter};
+use slipstream_ipc::{self as ipc, Pub, Stack, Waiter, Wake};
 use slipstream_plant::{Plant, PlantStatus};
 use slipstream_run::{Mode, RunSpec};
 use slipstream_schemas::{
@@ -139,13 +139,19 @@ impl PlantPorts {
 
     /// Truth k and measurement k out, and the chain woken.
     fn publish_tick(&self, tick: &slipstream_plant::Tick, realtime: bool) -> Result<()> {
-        self.truths.send_copy(tick.truth).context("publishing truth")?;
+        self.truths
+            .send_copy(tick.truth)
+            .context("publishing truth")?;
         self.measurements
             .send_copy(tick.measurement)
             .context("publishing the measurement")?;
-        self.wake_estimator.notify().context("waking the estimator")?;
+        self.wake_estimator
+            .notify()
+            .context("waking the estimator")?;
         if realtime {
-            self.wake_controller.notify().context("waking the controller")?;
+            self.wake_controller
+                .notify()
+                .context("waking the controller")?;
         }
         Ok(())
     }
@@ -180,7 +186,9 @@ impl PlantPorts {
     /// The state after the last tick (for the stop distance and time) and how the run ended.
     fn publish_end(&self, plant: &mut Plant, status: PlantStatus) -> Result<()> {
         let last = plant.observe();
-        self.truths.send_copy(last.truth).context("publishing truth")?;
+        self.truths
+            .send_copy(last.truth)
+            .context("publishing truth")?;
         self.wake_observer.notify().context("waking the observer")?;
         let how = if status == PlantStatus::Stopped {
             "stopped"
@@ -188,7 +196,13 @@ impl PlantPorts {
             "reached the time limit"
         };
         let k = last.truth.tick;
-        log(&self.logs, k, LogLevel::Info, Role::Plant, format_args!("run {how} after {k} ticks"));
+        log(
+            &self.logs,
+            k,
+            LogLevel::Info,
+            Role::Plant,
+            format_args!("run {how} after {k} ticks"),
+        );
         Ok(())
     }
 }
@@ -223,7 +237,9 @@ pub fn plant(args: &ServiceArgs) -> Result<()> {
             Some(c) => torque_nm = c.torque_nm,
             None => {
                 misses += 1;
-                let text = format_args!("tick {k}: command missed its deadline; holding {torque_nm:.1} N·m");
+                let text = format_args!(
+                    "tick {k}: command missed its deadline; holding {torque_nm:.1} N·m"
+                );
                 log(&ports.logs, k, LogLevel::Warn, Role::Plant, text);
             }
         }
@@ -235,8 +251,14 @@ pub fn plant(args: &ServiceArgs) -> Result<()> {
             deadline_missed: u32::from(command.is_none()),
             realtime: u32::from(realtime),
         };
-        ports.timings.send_copy(timing).context("publishing timing")?;
-        ports.wake_observer.notify().context("waking the observer")?;
+        ports
+            .timings
+            .send_copy(timing)
+            .context("publishing timing")?;
+        ports
+            .wake_observer
+            .notify()
+            .context("waking the observer")?;
 
         let status = plant.advance(torque_nm);
         if status != PlantStatus::Running {
@@ -346,7 +368,8 @@ fn report_event(logs: &Pub<Log>, k: u64, event: ControllerEvent) {
     let role = Role::Controller;
     match event {
         ControllerEvent::FallbackEntered(reason) => {
-            let text = format_args!("tick {k}: falling back to the conservative set point ({reason:?})");
+            let text =
+                format_args!("tick {k}: falling back to the conservative set point ({reason:?})");
             log(logs, k, level, role, text);
             eprintln!("slipstream-controller: {text}");
         }
@@ -433,7 +456,6 @@ pub fn controller(args: &ServiceArgs) -> Result<()> {
 #[derive(Debug, thiserror::Error)]
 #[error("stopped by a signal")]
 pub struct Terminated;
-
 
 /// Entry point of a service binary.
 pub fn main(role: Role) -> std::process::ExitCode {

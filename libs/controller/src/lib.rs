@@ -2,8 +2,8 @@
 //! output saturation and an actuator lag, or a constant torque in open loop. When the estimate
 //! is stale or invalid it tracks a conservative set point instead and says so.
 
-use slipstream_vehicle::{MeasurementGuard, Vehicle};
 use slipstream_schemas::{Command, Estimate, LoopMode, Measurement};
+use slipstream_vehicle::{MeasurementGuard, Vehicle};
 
 /// Length of one tick [s].
 const TICK_S: f64 = 1e-3;

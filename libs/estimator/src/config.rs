@@ -3,8 +3,8 @@
 use crate::learned::{self, Learned, LearnedConfig, ModelError, NetworkKind};
 use crate::variants::{FixedSetPoint, GroundTruth, OptimalSlipEstimator, Rls, RlsConfig};
 use crate::{Estimator, InverseModelConfig};
-use slipstream_vehicle::Vehicle;
 use slipstream_schemas::VariantCode;
+use slipstream_vehicle::Vehicle;
 
 /// Everything that defines an estimator: the variant and its settings.
 #[derive(Debug, Clone, PartialEq)]

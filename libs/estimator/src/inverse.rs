@@ -1,9 +1,9 @@
 //! Inverse model: (λ̂, μ̂) from measured speeds and torque (SPEC §6).
 
 use crate::filters::BandLimitedDifferentiator;
+use slipstream_schemas::Measurement;
 use slipstream_schemas::TICK_S;
 use slipstream_vehicle::{MeasurementFault, MeasurementGuard, Vehicle};
-use slipstream_schemas::Measurement;
 
 /// Settings of the inverse model.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -5,8 +5,8 @@ use crate::learned::Learned;
 use crate::variants::{EstimatorInput, OptimalSlipEstimator, RawEstimate};
 use crate::{BuildError, EstimatorConfig, InverseModel, InverseModelConfig, SlipFriction};
 use slipstream_schemas::TICK_S;
-use slipstream_vehicle::Vehicle;
 use slipstream_schemas::{Estimate, Measurement, VariantCode};
+use slipstream_vehicle::Vehicle;
 
 /// One estimator: what the estimator process, replay and the tests run.
 pub struct Estimator {

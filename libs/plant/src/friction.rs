@@ -259,7 +259,8 @@ pub fn max_steady_torque_nm(vehicle: &crate::Vehicle, friction: &Friction) -> f6
         friction.mu(slip)
             * vehicle.normal_force_n
             * (vehicle.wheel_radius_m
-                + vehicle.wheel_inertia_kgm2 * (1.0 - slip) / (vehicle.mass_kg * vehicle.wheel_radius_m))
+                + vehicle.wheel_inertia_kgm2 * (1.0 - slip)
+                    / (vehicle.mass_kg * vehicle.wheel_radius_m))
     };
     numeric_argmax(torque, 0.0, 1.0).friction
 }

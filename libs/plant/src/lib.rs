@@ -9,8 +9,8 @@ mod plant;
 mod runway;
 
 pub use faults::{FaultKind, SensorFault};
-pub use slipstream_schemas::{TICK_NS, TICK_S};
-pub use slipstream_vehicle::{MeasurementFault, MeasurementGuard, Signal, Vehicle, GRAVITY_MPS2};
 pub use friction::{max_steady_torque_nm, Friction, FrictionError, Optimum};
 pub use plant::{Plant, PlantConfig, PlantError, PlantStatus, SensorNoise, Tick};
 pub use runway::{Basis, Runway, RunwayError, Segment};
+pub use slipstream_schemas::{TICK_NS, TICK_S};
+pub use slipstream_vehicle::{MeasurementFault, MeasurementGuard, Signal, Vehicle, GRAVITY_MPS2};

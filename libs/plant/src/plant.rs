@@ -6,7 +6,6 @@ use rand::{rngs::StdRng, SeedableRng};
 use rand_distr::{Distribution, Normal};
 use slipstream_schemas::{Measurement, Truth};
 
-
 /// Slip at or above which the wheel counts as locked.
 const LOCKED_SLIP: f64 = 0.99;
 /// Largest slip-eigenvalue × sub-step product allowed: RK4 is stable to 2.78 and accurate to

@@ -14,8 +14,8 @@ pub use delay_line::DelayLine;
 pub use dropout::{dense_mc_dropout, GapSampler, McDropout, McEstimate};
 pub use kalman::{KalmanConfig, KalmanModel, SlipKalman};
 pub use model::{
-    flush_subnormals,
-    load, load_file, parse, ModelError, ModelSource, NetworkKind, SHIPPED_MLP_D, SHIPPED_MLP_S,
+    flush_subnormals, load, load_file, parse, ModelError, ModelSource, NetworkKind, SHIPPED_MLP_D,
+    SHIPPED_MLP_S,
 };
 pub use network::{Mlp, HIDDEN, INPUT};
 

@@ -229,7 +229,13 @@ mod subnormal_tests {
         let tiny = |w: &[f32]| -> Vec<f32> {
             w.iter()
                 .enumerate()
-                .map(|(i, &x)| if x == 0.0 { f32::from_bits(1 + (i as u32 % 1000)) } else { x })
+                .map(|(i, &x)| {
+                    if x == 0.0 {
+                        f32::from_bits(1 + (i as u32 % 1000))
+                    } else {
+                        x
+                    }
+                })
                 .collect()
         };
         let mut dirty = Mlp::from_parts(
@@ -246,12 +252,24 @@ mod subnormal_tests {
             let window: Vec<f32> = (0..INPUT)
                 .map(|i| {
                     let slip = 0.002 * (i / 2 + k) as f32;
-                    if i % 2 == 0 { slip } else { 0.8 * slip / (0.05 + slip) }
+                    if i % 2 == 0 {
+                        slip
+                    } else {
+                        0.8 * slip / (0.05 + slip)
+                    }
                 })
                 .collect();
-            assert_eq!(net.forward(&window).to_bits(), dirty.forward(&window).to_bits());
+            assert_eq!(
+                net.forward(&window).to_bits(),
+                dirty.forward(&window).to_bits()
+            );
         }
-        let mut values = vec![f32::from_bits(3), -f32::from_bits(7), 1.0, f32::MIN_POSITIVE];
+        let mut values = vec![
+            f32::from_bits(3),
+            -f32::from_bits(7),
+            1.0,
+            f32::MIN_POSITIVE,
+        ];
         flush_subnormals(&mut values);
         assert_eq!(values, [0.0, -0.0, 1.0, f32::MIN_POSITIVE]);
         assert!(values[1].is_sign_negative());
