@@ -200,57 +200,138 @@ pub enum InspectError {
 /// allocate it (exabytes) and abort the process.
 pub const MAX_CHUNK_BYTES: u64 = 256 << 20;
 
-/// Refuses a file with a damaged chunk before the MCAP reader decompresses it: a size field
-/// beyond [`MAX_CHUNK_BYTES`] (or 1024× the compressed size), or zstd content that does not
-/// decompress to its stated size and CRC, or records inside that do not parse. The MCAP reader
-/// trusts what it decompresses: a garbage record length inside a damaged chunk makes it
-/// allocate that much and abort the process. Reading stops quietly at the first record that does not parse (the readers after
-/// it report that themselves). Each chunk is decompressed once more here.
-pub fn check_chunks(bytes: &[u8]) -> Result<(), String> {
+/// Why [`for_each_checked_message`] stopped.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum ReadProblem {
+    /// A chunk that must not be handed to an MCAP reader.
+    #[error("{0}")]
+    DamagedChunk(String),
+    /// A top-level record that does not parse.
+    #[error("{0}")]
+    Unreadable(String),
+}
+
+/// One message met by [`for_each_checked_message`].
+#[derive(Debug, Clone, Copy)]
+pub struct CheckedMessage<'a> {
+    pub topic: &'a str,
+    /// The schema name of its channel (empty without a schema).
+    pub schema: &'a str,
+    pub log_time: u64,
+    pub data: &'a [u8],
+}
+
+/// Reads every message of a file in one pass, decompressing each chunk once, and refuses a
+/// damaged chunk before anything inside it is parsed: a size field beyond [`MAX_CHUNK_BYTES`]
+/// (or 1024× the compressed size), zstd content that does not decompress to its stated size
+/// and CRC, or records inside that do not parse. The MCAP crate's own message reader trusts
+/// what it decompresses: a garbage record length inside a damaged chunk makes it allocate that
+/// much and abort the process. A top-level record that does not parse ends the reading with
+/// [`ReadProblem::Unreadable`] (a cut file, for one).
+pub fn for_each_checked_message(
+    bytes: &[u8],
+    mut each: impl FnMut(CheckedMessage<'_>),
+) -> Result<(), ReadProblem> {
     let options = mcap::read::Options::IgnoreEndMagic.into();
-    let Ok(reader) = mcap::read::LinearReader::new_with_options(bytes, options) else {
-        return Ok(());
+    let reader = mcap::read::LinearReader::new_with_options(bytes, options)
+        .map_err(|e| ReadProblem::Unreadable(e.to_string()))?;
+    let mut schemas: BTreeMap<u16, String> = BTreeMap::new();
+    let mut channels: BTreeMap<u16, (String, u16)> = BTreeMap::new();
+    let mut visit = |record: mcap::records::Record<'_>,
+                     schemas: &mut BTreeMap<u16, String>,
+                     channels: &mut BTreeMap<u16, (String, u16)>| {
+        match record {
+            mcap::records::Record::Schema { header, .. } => {
+                schemas.insert(header.id, header.name);
+            }
+            mcap::records::Record::Channel(c) => {
+                channels.insert(c.id, (c.topic, c.schema_id));
+            }
+            mcap::records::Record::Message { header, data } => {
+                if let Some((topic, schema_id)) = channels.get(&header.channel_id) {
+                    each(CheckedMessage {
+                        topic,
+                        schema: schemas.get(schema_id).map_or("", String::as_str),
+                        log_time: header.log_time,
+                        data: &data,
+                    });
+                }
+            }
+            _ => {}
+        }
     };
     for (index, record) in reader.enumerate() {
         let (header, data) = match record {
             Ok(mcap::records::Record::Chunk { header, data }) => (header, data),
-            Ok(_) => continue,
-            Err(_) => break,
-        };
-        let limit = MAX_CHUNK_BYTES.min((data.len() as u64).saturating_mul(1024) + 4096);
-        if header.uncompressed_size > limit {
-            return Err(format!(
-                "record {index}: a chunk claims {} bytes uncompressed from {} compressed (damaged size field?)",
-                header.uncompressed_size,
-                data.len()
-            ));
-        }
-        let content = match header.compression.as_str() {
-            "zstd" => zstd::bulk::decompress(&data, header.uncompressed_size as usize)
-                .map_err(|e| format!("record {index}: a chunk does not decompress: {e}"))?,
-            "" => data.to_vec(),
-            _ => continue,
-        };
-        if content.len() as u64 != header.uncompressed_size {
-            return Err(format!(
-                "record {index}: a chunk decompresses to {} bytes, not the {} it states",
-                content.len(),
-                header.uncompressed_size
-            ));
-        }
-        if header.uncompressed_crc != 0 && crc32fast::hash(&content) != header.uncompressed_crc {
-            return Err(format!("record {index}: a chunk fails its CRC"));
-        }
-        // Without a CRC (or in spite of it), every record inside must parse within the chunk.
-        for inner in mcap::read::LinearReader::sans_magic(&content) {
-            if let Err(e) = inner {
-                return Err(format!(
-                    "record {index}: a chunk holds a damaged record: {e}"
-                ));
+            Ok(other) => {
+                visit(other, &mut schemas, &mut channels);
+                continue;
             }
+            Err(e) => return Err(ReadProblem::Unreadable(format!("record {index}: {e}"))),
+        };
+        let content = checked_chunk(index, &header, &data).map_err(ReadProblem::DamagedChunk)?;
+        // Without a CRC (or in spite of it), every record inside must parse within the chunk.
+        let records: Vec<_> = mcap::read::LinearReader::sans_magic(&content)
+            .collect::<Result<_, _>>()
+            .map_err(|e| {
+                ReadProblem::DamagedChunk(format!(
+                    "record {index}: a chunk holds a damaged record: {e}"
+                ))
+            })?;
+        for record in records {
+            visit(record, &mut schemas, &mut channels);
         }
     }
     Ok(())
+}
+
+/// A chunk's content, decompressed once and checked against its stated size and CRC.
+fn checked_chunk(
+    index: usize,
+    header: &mcap::records::ChunkHeader,
+    data: &[u8],
+) -> Result<Vec<u8>, String> {
+    let limit = MAX_CHUNK_BYTES.min((data.len() as u64).saturating_mul(1024) + 4096);
+    if header.uncompressed_size > limit {
+        return Err(format!(
+            "record {index}: a chunk claims {} bytes uncompressed from {} compressed (damaged size field?)",
+            header.uncompressed_size,
+            data.len()
+        ));
+    }
+    let content = match header.compression.as_str() {
+        "zstd" => zstd::bulk::decompress(data, header.uncompressed_size as usize)
+            .map_err(|e| format!("record {index}: a chunk does not decompress: {e}"))?,
+        "" => data.to_vec(),
+        other => {
+            return Err(format!(
+                "record {index}: unknown chunk compression `{other}`"
+            ))
+        }
+    };
+    if content.len() as u64 != header.uncompressed_size {
+        return Err(format!(
+            "record {index}: a chunk decompresses to {} bytes, not the {} it states",
+            content.len(),
+            header.uncompressed_size
+        ));
+    }
+    if header.uncompressed_crc != 0 && crc32fast::hash(&content) != header.uncompressed_crc {
+        return Err(format!("record {index}: a chunk fails its CRC"));
+    }
+    Ok(content)
+}
+
+/// Refuses a file with a damaged chunk (see [`for_each_checked_message`]) before another MCAP
+/// reader decompresses it: what `inspect` (which then reads only the summary) and `recover`
+/// (which copies the messages with the MCAP crate's reader, decompressing the chunks again)
+/// use.
+/// A record that does not parse ends the check quietly: those readers report it themselves.
+pub fn check_chunks(bytes: &[u8]) -> Result<(), String> {
+    match for_each_checked_message(bytes, |_| {}) {
+        Err(ReadProblem::DamagedChunk(reason)) => Err(reason),
+        Ok(()) | Err(ReadProblem::Unreadable(_)) => Ok(()),
+    }
 }
 
 /// The file's name for messages and its bytes, refused if a chunk size is implausible.

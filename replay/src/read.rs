@@ -1,6 +1,5 @@
 //! Reading a recording: the streams replay needs, or an error that says what is wrong.
 
-use mcap::read::Options;
 use slipstream_schemas::{Estimate, Measurement, Sample, Truth};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -99,11 +98,6 @@ pub fn parse(path: &Path, bytes: Vec<u8>) -> Result<Recording, ReadError> {
         path: name.clone(),
         reason: e.to_string(),
     };
-    slipstream_recorder::check_chunks(&bytes).map_err(|reason| ReadError::Corrupt {
-        path: name.clone(),
-        reason,
-    })?;
-
     let manifest = manifest(&bytes)
         .map_err(corrupt)?
         .ok_or(ReadError::NoManifest { path: name.clone() })?;
@@ -112,19 +106,31 @@ pub fn parse(path: &Path, bytes: Vec<u8>) -> Result<Recording, ReadError> {
     let mut measurement_log_times = Vec::new();
     let mut truths: Vec<Truth> = Vec::new();
     let mut estimates: Vec<Estimate> = Vec::new();
-    let stream = mcap::MessageStream::new_with_options(&bytes, Options::ValidateChunkCrcs.into())
-        .map_err(corrupt)?;
-    for message in stream {
-        let message = message.map_err(corrupt)?;
-        let topic = message.channel.topic.as_str();
-        if topic == Measurement::TOPIC {
-            measurements.push(decode(&name, &message, measurements.len())?);
-            measurement_log_times.push(message.log_time);
-        } else if topic == Truth::TOPIC {
-            truths.push(decode(&name, &message, truths.len())?);
-        } else if topic == Estimate::TOPIC {
-            estimates.push(decode(&name, &message, estimates.len())?);
+    let mut bad_message = None;
+    // One pass, each chunk decompressed once and checked before anything in it is parsed.
+    slipstream_recorder::for_each_checked_message(&bytes, |message| {
+        if bad_message.is_some() {
+            return;
         }
+        let decoded = match message.topic {
+            t if t == Measurement::TOPIC => decode(&name, &message, measurements.len()).map(|m| {
+                measurements.push(m);
+                measurement_log_times.push(message.log_time);
+            }),
+            t if t == Truth::TOPIC => decode(&name, &message, truths.len()).map(|t| truths.push(t)),
+            t if t == Estimate::TOPIC => {
+                decode(&name, &message, estimates.len()).map(|e| estimates.push(e))
+            }
+            _ => Ok(()),
+        };
+        bad_message = decoded.err();
+    })
+    .map_err(|problem| ReadError::Corrupt {
+        path: name.clone(),
+        reason: problem.to_string(),
+    })?;
+    if let Some(e) = bad_message {
+        return Err(e);
     }
     for (topic, count) in [
         (Measurement::TOPIC, measurements.len()),
@@ -162,7 +168,7 @@ fn manifest(bytes: &[u8]) -> Result<Option<BTreeMap<String, String>>, mcap::Mcap
 
 fn decode<T: Sample>(
     path: &str,
-    message: &mcap::Message<'_>,
+    message: &slipstream_recorder::CheckedMessage<'_>,
     index: usize,
 ) -> Result<T, ReadError> {
     let bad = |reason: String| ReadError::BadMessage {
@@ -171,13 +177,16 @@ fn decode<T: Sample>(
         index: index as u64,
         reason,
     };
-    let schema = message.channel.schema.as_ref().map(|s| s.name.as_str());
-    if schema != Some(T::SCHEMA_NAME) {
+    if message.schema != T::SCHEMA_NAME {
+        let schema = if message.schema.is_empty() {
+            "(none)"
+        } else {
+            message.schema
+        };
         return Err(bad(format!(
-            "schema `{}`, expected `{}`",
-            schema.unwrap_or("(none)"),
+            "schema `{schema}`, expected `{}`",
             T::SCHEMA_NAME
         )));
     }
-    T::from_cdr(&message.data).map_err(|e| bad(e.to_string()))
+    T::from_cdr(message.data).map_err(|e| bad(e.to_string()))
 }

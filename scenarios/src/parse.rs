@@ -213,18 +213,7 @@ pub fn parse(file: &str, text: &str) -> Result<Scenario, ScenarioError> {
     }
     let time_limit_s = positive(&raw.time_limit_s, "time limit")?;
 
-    let vehicle = match vehicle_profile(raw.vehicle.get_ref()) {
-        Ok(Some(v)) => v,
-        Ok(None) => {
-            let msg = format!(
-                "unknown vehicle profile `{}`; valid: {}",
-                raw.vehicle.get_ref(),
-                vehicle_names()
-            );
-            return Err(src.at(&raw.vehicle, msg));
-        }
-        Err(msg) => return Err(src.at(&raw.vehicle, msg)),
-    };
+    let vehicle = parse_vehicle(&src, &raw.vehicle)?;
 
     let loop_mode = match &raw.loop_mode {
         None => LoopMode::Closed,
@@ -235,31 +224,11 @@ pub fn parse(file: &str, text: &str) -> Result<Scenario, ScenarioError> {
 
     let noise = match &raw.noise {
         None => SensorNoise::AUTHORS,
-        Some(n) => {
-            let sigma = |value: &Spanned<f64>| {
-                let v = *value.get_ref();
-                if v.is_finite() && v >= 0.0 {
-                    Ok(v)
-                } else {
-                    Err(src.at(value, format!("noise must be ≥ 0, got {v}")))
-                }
-            };
-            SensorNoise {
-                speed_sigma_mps: sigma(&n.speed_sigma_mps)?,
-                wheel_speed_sigma_radps: sigma(&n.wheel_speed_sigma_radps)?,
-            }
-        }
+        Some(n) => parse_noise(&src, n)?,
     };
-
     let open_loop_torque_fraction = match &raw.open_loop_torque_fraction {
         None => Scenario::DEFAULT_OPEN_LOOP_TORQUE_FRACTION,
-        Some(f) => {
-            let v = *f.get_ref();
-            if !(v > 0.0 && v <= 1.0) {
-                return Err(src.at(f, format!("fraction must be in (0, 1], got {v}")));
-            }
-            v
-        }
+        Some(f) => parse_fraction(&src, f)?,
     };
 
     let runway = parse_runway(&src, &raw.segments)?;
@@ -286,6 +255,45 @@ pub fn parse(file: &str, text: &str) -> Result<Scenario, ScenarioError> {
         runway,
         faults,
     })
+}
+
+fn parse_vehicle(src: &Source<'_>, name: &Spanned<String>) -> Result<Vehicle, ScenarioError> {
+    match vehicle_profile(name.get_ref()) {
+        Ok(Some(v)) => Ok(v),
+        Ok(None) => Err(src.at(
+            name,
+            format!(
+                "unknown vehicle profile `{}`; valid: {}",
+                name.get_ref(),
+                vehicle_names()
+            ),
+        )),
+        Err(msg) => Err(src.at(name, msg)),
+    }
+}
+
+fn parse_noise(src: &Source<'_>, n: &RawNoise) -> Result<SensorNoise, ScenarioError> {
+    let sigma = |value: &Spanned<f64>| {
+        let v = *value.get_ref();
+        if v.is_finite() && v >= 0.0 {
+            Ok(v)
+        } else {
+            Err(src.at(value, format!("noise must be ≥ 0, got {v}")))
+        }
+    };
+    Ok(SensorNoise {
+        speed_sigma_mps: sigma(&n.speed_sigma_mps)?,
+        wheel_speed_sigma_radps: sigma(&n.wheel_speed_sigma_radps)?,
+    })
+}
+
+fn parse_fraction(src: &Source<'_>, f: &Spanned<f64>) -> Result<f64, ScenarioError> {
+    let v = *f.get_ref();
+    if v > 0.0 && v <= 1.0 {
+        Ok(v)
+    } else {
+        Err(src.at(f, format!("fraction must be in (0, 1], got {v}")))
+    }
 }
 
 fn parse_fault(src: &Source<'_>, raw: &RawFault) -> Result<SensorFault, ScenarioError> {
@@ -385,99 +393,112 @@ fn parse_runway(
             Basis::Time => (&s.start_s, &s.end_s),
             Basis::Position => (&s.start_m, &s.end_m),
         };
-        let (surface, friction) = match (&s.surface, &s.burckhardt, &s.pacejka) {
-            (Some(name), None, None) => {
-                let code = SurfaceCode::from_name(name.get_ref())
-                    .ok()
-                    .filter(|c| *c != SurfaceCode::Custom)
-                    .ok_or_else(|| {
-                        let valid: Vec<_> = SurfaceCode::ALL
-                            .iter()
-                            .filter(|c| **c != SurfaceCode::Custom)
-                            .map(|c| c.name())
-                            .collect();
-                        src.at(
-                            name,
-                            format!(
-                                "unknown surface `{}`; valid: {}",
-                                name.get_ref(),
-                                valid.join(", ")
-                            ),
-                        )
-                    })?;
-                (
-                    code,
-                    Friction::of_surface(code).expect("named surfaces have parameters"),
-                )
-            }
-            (None, Some(b), None) => {
-                let r = b.get_ref();
-                let f = Friction::Burckhardt {
-                    c1: r.c1,
-                    c2: r.c2,
-                    c3: r.c3,
-                }
-                .validated()
-                .map_err(|e| src.at(b, e.to_string()))?;
-                (SurfaceCode::Custom, f)
-            }
-            (None, None, Some(p)) => {
-                let r = p.get_ref();
-                let f = Friction::Pacejka {
-                    b: r.b,
-                    c: r.c,
-                    d: r.d,
-                    e: r.e,
-                }
-                .validated()
-                .map_err(|e| src.at(p, e.to_string()))?;
-                (SurfaceCode::Custom, f)
-            }
-            _ => {
-                return Err(src.error(
-                    spanned.span(),
-                    Some("surface"),
-                    "a segment needs exactly one of `surface`, `burckhardt` or `pacejka`",
-                ))
-            }
-        };
+        let (surface, friction) = parse_surface(src, spanned)?;
         let start_value = start.as_ref().map_or(previous_end, |v| *v.get_ref());
         let end_value = end.as_ref().map(|v| *v.get_ref());
         previous_end = end_value.unwrap_or(f64::INFINITY);
         parsed.push(Segment::new(surface, friction, start_value, end_value));
     }
 
-    Runway::new(basis, parsed).map_err(|e| {
-        let index = match &e {
-            RunwayError::NoSegments => 0,
-            RunwayError::FirstNotAtZero { index, .. }
-            | RunwayError::Overlap { index, .. }
-            | RunwayError::Gap { index, .. }
-            | RunwayError::EndBeforeStart { index, .. }
-            | RunwayError::Unbounded { index }
-            | RunwayError::NotFinite { index } => *index,
-        };
-        let seg = segments.get_ref()[index].get_ref();
-        let (start, end) = match basis {
-            Basis::Time => (&seg.start_s, &seg.end_s),
-            Basis::Position => (&seg.start_m, &seg.end_m),
-        };
-        let unit = basis.unit();
-        let spot = match &e {
-            RunwayError::EndBeforeStart { .. } | RunwayError::Unbounded { .. } => {
-                end.as_ref().or(start.as_ref())
-            }
-            _ => start.as_ref().or(end.as_ref()),
-        };
-        match spot {
-            Some(value) => src.at(value, e.to_string()),
-            None => src.error(
-                segments.get_ref()[index].span(),
-                Some(&format!("end_{unit}")),
-                e.to_string(),
-            ),
+    Runway::new(basis, parsed).map_err(|e| runway_error(src, segments, basis, &e))
+}
+
+/// A segment's friction: a named surface, or a Burckhardt or Pacejka curve.
+fn parse_surface(
+    src: &Source<'_>,
+    spanned: &Spanned<RawSegment>,
+) -> Result<(SurfaceCode, Friction), ScenarioError> {
+    let s = spanned.get_ref();
+    match (&s.surface, &s.burckhardt, &s.pacejka) {
+        (Some(name), None, None) => {
+            let code = SurfaceCode::from_name(name.get_ref())
+                .ok()
+                .filter(|c| *c != SurfaceCode::Custom)
+                .ok_or_else(|| {
+                    let valid: Vec<_> = SurfaceCode::ALL
+                        .iter()
+                        .filter(|c| **c != SurfaceCode::Custom)
+                        .map(|c| c.name())
+                        .collect();
+                    src.at(
+                        name,
+                        format!(
+                            "unknown surface `{}`; valid: {}",
+                            name.get_ref(),
+                            valid.join(", ")
+                        ),
+                    )
+                })?;
+            let friction = Friction::of_surface(code).expect("named surfaces have parameters");
+            Ok((code, friction))
         }
-    })
+        (None, Some(b), None) => {
+            let r = b.get_ref();
+            let f = Friction::Burckhardt {
+                c1: r.c1,
+                c2: r.c2,
+                c3: r.c3,
+            }
+            .validated()
+            .map_err(|e| src.at(b, e.to_string()))?;
+            Ok((SurfaceCode::Custom, f))
+        }
+        (None, None, Some(p)) => {
+            let r = p.get_ref();
+            let f = Friction::Pacejka {
+                b: r.b,
+                c: r.c,
+                d: r.d,
+                e: r.e,
+            }
+            .validated()
+            .map_err(|e| src.at(p, e.to_string()))?;
+            Ok((SurfaceCode::Custom, f))
+        }
+        _ => Err(src.error(
+            spanned.span(),
+            Some("surface"),
+            "a segment needs exactly one of `surface`, `burckhardt` or `pacejka`",
+        )),
+    }
+}
+
+/// A runway error at the segment bound it is about.
+fn runway_error(
+    src: &Source<'_>,
+    segments: &Spanned<Vec<Spanned<RawSegment>>>,
+    basis: Basis,
+    e: &RunwayError,
+) -> ScenarioError {
+    let index = match e {
+        RunwayError::NoSegments => 0,
+        RunwayError::FirstNotAtZero { index, .. }
+        | RunwayError::Overlap { index, .. }
+        | RunwayError::Gap { index, .. }
+        | RunwayError::EndBeforeStart { index, .. }
+        | RunwayError::Unbounded { index }
+        | RunwayError::NotFinite { index } => *index,
+    };
+    let seg = segments.get_ref()[index].get_ref();
+    let (start, end) = match basis {
+        Basis::Time => (&seg.start_s, &seg.end_s),
+        Basis::Position => (&seg.start_m, &seg.end_m),
+    };
+    let unit = basis.unit();
+    let spot = match e {
+        RunwayError::EndBeforeStart { .. } | RunwayError::Unbounded { .. } => {
+            end.as_ref().or(start.as_ref())
+        }
+        _ => start.as_ref().or(end.as_ref()),
+    };
+    match spot {
+        Some(value) => src.at(value, e.to_string()),
+        None => src.error(
+            segments.get_ref()[index].span(),
+            Some(&format!("end_{unit}")),
+            e.to_string(),
+        ),
+    }
 }
 
 #[cfg(test)]

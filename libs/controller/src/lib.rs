@@ -243,52 +243,42 @@ impl SlipController {
 
     /// Tick k: measurement k and the newest estimate in, command k out.
     #[inline]
-    pub fn step(
-        &mut self,
+    /// The set point for this tick: the estimate's, or the conservative fallback with why;
+    /// and the tick of the estimate used (0 without one).
+    fn set_point(
+        &self,
         measurement: &Measurement,
         estimate: Option<&Estimate>,
-    ) -> ControllerOutput {
+    ) -> (f64, u64, Option<FallbackReason>) {
+        let fallback = self.config.fallback_slip;
+        let Some(e) = estimate else {
+            return (fallback, 0, Some(FallbackReason::NoEstimate));
+        };
+        let age_ticks = measurement.tick.saturating_sub(e.tick);
+        if age_ticks > self.config.max_estimate_age_ticks {
+            (fallback, e.tick, Some(FallbackReason::Stale { age_ticks }))
+        } else if e.valid == 0 || !(e.optimal_slip > 0.0 && e.optimal_slip < 1.0) {
+            (fallback, e.tick, Some(FallbackReason::Invalid))
+        } else {
+            (e.optimal_slip, e.tick, None)
+        }
+    }
+
+    /// The slip error and the torque demanded: the PI law with back-calculation anti-windup
+    /// in closed loop (the integrator held while there is no slip to regulate), the constant
+    /// torque in open loop.
+    fn regulate(&mut self, set_point: f64, slip: Option<f64>) -> (f64, f64) {
         let p = self.config.profile;
-        let slip = 1.0
-            - self.config.wheel_radius_m * measurement.wheel_speed_radps / measurement.speed_mps;
-        let plausible = self
-            .guard
-            .as_mut()
-            .is_none_or(|g| g.check(measurement).is_ok());
-        let slip_ok = plausible && slip.is_finite() && measurement.speed_mps > 0.0;
-
-        let mut set_point = self.config.fallback_slip;
-        let mut fallback = None;
-        let mut estimate_tick = 0;
-        match estimate {
-            None => fallback = Some(FallbackReason::NoEstimate),
-            Some(e) => {
-                estimate_tick = e.tick;
-                let age_ticks = measurement.tick.saturating_sub(e.tick);
-                if age_ticks > self.config.max_estimate_age_ticks {
-                    fallback = Some(FallbackReason::Stale { age_ticks });
-                } else if e.valid == 0 || !(e.optimal_slip > 0.0 && e.optimal_slip < 1.0) {
-                    fallback = Some(FallbackReason::Invalid);
-                } else {
-                    set_point = e.optimal_slip;
-                }
-            }
-        }
-        if !slip_ok {
-            fallback = Some(FallbackReason::BadMeasurement);
-        }
-
-        let (slip_error, demand_nm) = match self.config.mode {
-            LoopMode::Open => (
-                if slip_ok { set_point - slip } else { 0.0 },
+        match (self.config.mode, slip) {
+            (LoopMode::Open, _) => (
+                slip.map_or(0.0, |slip| set_point - slip),
                 self.config.open_loop_torque_nm,
             ),
-            LoopMode::Closed if !slip_ok => {
-                // Without a slip there is nothing to regulate: hold the integrator.
+            (LoopMode::Closed, None) => {
                 let output = self.integrator.clamp(p.output_min, p.output_max);
                 (0.0, (output + p.output_offset) * self.config.max_torque_nm)
             }
-            LoopMode::Closed => {
+            (LoopMode::Closed, Some(slip)) => {
                 let error = set_point - slip;
                 let output = p.kp * error + self.integrator;
                 let saturated = output.clamp(p.output_min, p.output_max);
@@ -299,7 +289,27 @@ impl SlipController {
                     (saturated + p.output_offset) * self.config.max_torque_nm,
                 )
             }
-        };
+        }
+    }
+
+    pub fn step(
+        &mut self,
+        measurement: &Measurement,
+        estimate: Option<&Estimate>,
+    ) -> ControllerOutput {
+        let slip = 1.0
+            - self.config.wheel_radius_m * measurement.wheel_speed_radps / measurement.speed_mps;
+        let plausible = self
+            .guard
+            .as_mut()
+            .is_none_or(|g| g.check(measurement).is_ok());
+        let slip_ok = plausible && slip.is_finite() && measurement.speed_mps > 0.0;
+
+        let (set_point, estimate_tick, mut fallback) = self.set_point(measurement, estimate);
+        if !slip_ok {
+            fallback = Some(FallbackReason::BadMeasurement);
+        }
+        let (slip_error, demand_nm) = self.regulate(set_point, slip_ok.then_some(slip));
         self.torque_nm += self.actuator_alpha * (demand_nm - self.torque_nm);
 
         let event = match (fallback, self.in_fallback) {
