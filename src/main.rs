@@ -10,6 +10,7 @@ use std::process::ExitCode;
 
 mod eval;
 mod replay;
+mod sweep;
 mod trace;
 #[cfg(feature = "train")]
 mod train;
@@ -48,6 +49,8 @@ enum Command {
     Replay(replay::ReplayArgs),
     /// Run the scenario suite through the stack and write the paper's tables and figures.
     Eval(eval::EvalArgs),
+    /// Monte-Carlo runs over scenarios drawn from a sweep spec, with ratios to gt and a report.
+    Sweep(sweep::SweepArgs),
     /// List the scenario suite.
     Scenarios,
     /// Train mlp-s and mlp-d on the dataset of SPEC §8 and write their weights and card.
@@ -112,6 +115,7 @@ fn run(cli: Cli) -> Result<()> {
         ),
         Command::Replay(args) => replay::run(args),
         Command::Eval(args) => eval::run(args),
+        Command::Sweep(args) => sweep::run(args),
     }
 }
 
@@ -133,7 +137,16 @@ struct RunArgs {
 
 /// `runs/SCENARIO-VARIANT-YYYYMMDDTHHMMSSZ.mcap`, from the UTC time now.
 fn default_recording(spec: &RunSpec) -> std::path::PathBuf {
-    let stamp = jiff::Timestamp::now().strftime("%Y%m%dT%H%M%SZ");
+    let now = time::OffsetDateTime::now_utc();
+    let stamp = format!(
+        "{:04}{:02}{:02}T{:02}{:02}{:02}Z",
+        now.year(),
+        u8::from(now.month()),
+        now.day(),
+        now.hour(),
+        now.minute(),
+        now.second()
+    );
     let stem = std::path::Path::new(&spec.scenario)
         .file_stem()
         .map_or_else(

@@ -181,6 +181,67 @@ pub fn time_response(
 }
 
 /// Grouped bars: for each group (a scenario), one bar per series (a variant); NaN leaves a gap.
+/// Cumulative distributions, one line per series: the share of values ≤ x (an empirical CDF),
+/// for distributions such as a sweep's stop-distance ratios.
+pub fn cumulative(
+    path: &Path,
+    title: &str,
+    x_desc: &str,
+    series: &[(&str, Vec<f64>)],
+) -> Result<()> {
+    let root = SVGBackend::new(path, (1100, 620)).into_drawing_area();
+    root.fill(&WHITE).map_err(plot_error)?;
+    let finite = || {
+        series
+            .iter()
+            .flat_map(|(_, v)| v.iter())
+            .filter(|v| v.is_finite())
+    };
+    let lo = finite().fold(f64::INFINITY, |a, b| a.min(*b));
+    let hi = finite().fold(f64::NEG_INFINITY, |a, b| a.max(*b));
+    let (lo, hi) = if lo.is_finite() && hi > lo {
+        (lo, hi)
+    } else {
+        (0.99, 1.01)
+    };
+    let pad = 0.02 * (hi - lo);
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 22))
+        .margin(12)
+        .x_label_area_size(36)
+        .y_label_area_size(56)
+        .build_cartesian_2d(lo - pad..hi + pad, 0.0..1.0)
+        .map_err(plot_error)?;
+    chart
+        .configure_mesh()
+        .light_line_style(WHITE)
+        .x_desc(x_desc)
+        .y_desc("share of runs ≤ x")
+        .draw()
+        .map_err(plot_error)?;
+    for (i, (name, values)) in series.iter().enumerate() {
+        let mut sorted: Vec<f64> = values.iter().copied().filter(|v| v.is_finite()).collect();
+        sorted.sort_by(f64::total_cmp);
+        let n = sorted.len().max(1) as f64;
+        let step = sorted.len().div_ceil(MAX_POINTS).max(1);
+        let points: Vec<(f64, f64)> = sorted
+            .iter()
+            .enumerate()
+            .step_by(step)
+            .map(|(k, x)| (*x, (k + 1) as f64 / n))
+            .collect();
+        let c = colour(i);
+        chart
+            .draw_series(LineSeries::new(points, c.stroke_width(2)))
+            .map_err(plot_error)?
+            .label(*name)
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2)));
+    }
+    legend(&mut chart, SeriesLabelPosition::LowerRight)?;
+    root.present().map_err(plot_error)?;
+    Ok(())
+}
+
 pub fn grouped_bars(
     path: &Path,
     title: &str,

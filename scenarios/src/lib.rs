@@ -25,7 +25,7 @@
 
 mod parse;
 
-pub use parse::parse;
+pub use parse::{parse, Source};
 
 use slipstream_plant::{PlantConfig, Runway, SensorFault, SensorNoise, Vehicle};
 use slipstream_schemas::LoopMode;

@@ -87,16 +87,26 @@ struct RawVehicle {
     max_brake_torque_nm: f64,
 }
 
-/// Builds located errors for one file.
-struct Source<'a> {
-    file: &'a str,
-    text: &'a str,
+/// Builds located errors for one TOML file (scenarios here, sweep specs elsewhere).
+pub struct Source<'a> {
+    pub file: &'a str,
+    pub text: &'a str,
 }
 
 impl Source<'_> {
+    /// The error of a `toml::from_str` on this file, at its span and field.
+    pub fn toml_error(&self, e: &toml::de::Error) -> ScenarioError {
+        let span = e.span().unwrap_or(0..0);
+        let message = e.message().trim().to_owned();
+        let key = (message.starts_with("missing field") || message.starts_with("unknown field"))
+            .then(|| quoted(&message))
+            .flatten();
+        self.error(span, key, message.clone())
+    }
+
     /// An error at byte `span`; the field is `key` or, failing that, the key written on that line,
     /// qualified by the table it sits in (`noise.speed_sigma_mps`, `segments[1].surface`).
-    fn error(
+    pub fn error(
         &self,
         span: Range<usize>,
         key: Option<&str>,
@@ -133,7 +143,7 @@ impl Source<'_> {
         }
     }
 
-    fn at<T>(&self, value: &Spanned<T>, message: impl Into<String>) -> ScenarioError {
+    pub fn at<T>(&self, value: &Spanned<T>, message: impl Into<String>) -> ScenarioError {
         self.error(value.span(), None, message)
     }
 }
@@ -186,14 +196,7 @@ fn vehicle_names() -> String {
 /// Parses a scenario file; `file` names it in errors.
 pub fn parse(file: &str, text: &str) -> Result<Scenario, ScenarioError> {
     let src = Source { file, text };
-    let raw: RawScenario = toml::from_str(text).map_err(|e| {
-        let span = e.span().unwrap_or(0..0);
-        let message = e.message().trim().to_owned();
-        let key = (message.starts_with("missing field") || message.starts_with("unknown field"))
-            .then(|| quoted(&message))
-            .flatten();
-        src.error(span, key, message.clone())
-    })?;
+    let raw: RawScenario = toml::from_str(text).map_err(|e| src.toml_error(&e))?;
 
     let positive = |value: &Spanned<f64>, what: &str| -> Result<f64, ScenarioError> {
         let v = *value.get_ref();

@@ -1,0 +1,381 @@
+//! One JSON line per (run, estimator), and the report built from them.
+
+use rand::rngs::StdRng;
+use rand::{RngExt, SeedableRng};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+
+/// One run of one estimator, as a line of `runs.jsonl`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Row {
+    pub run: u64,
+    pub estimator: String,
+    /// The classes of the drawn scenario (see the spec's draw).
+    pub tags: Vec<String>,
+    /// The drawn scenario, as the TOML `slipstream run --scenario` takes.
+    pub scenario: String,
+    /// What `slipstream sim --json` prints for the run; absent when it failed.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub summary: Option<serde_json::Value>,
+    /// Stopping distance over `gt`'s on the same scenario.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub ratio_to_gt: Option<f64>,
+    /// Why the run failed.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub error: Option<String>,
+}
+
+impl Row {
+    fn field(&self, name: &str) -> Option<&serde_json::Value> {
+        self.summary.as_ref()?.get(name)
+    }
+
+    pub fn stop_distance_m(&self) -> Option<f64> {
+        self.field("stop_distance_m")?.as_f64()
+    }
+
+    pub fn wheel_locked(&self) -> bool {
+        self.field("wheel_locked").and_then(|v| v.as_bool()) == Some(true)
+    }
+
+    /// Fills in `ratio_to_gt` of every row of a run from its `gt` row.
+    pub fn set_ratios(rows: &mut [Row]) {
+        let gt = rows
+            .iter()
+            .find(|r| r.estimator == "gt")
+            .and_then(Row::stop_distance_m);
+        for row in rows {
+            row.ratio_to_gt = match (row.stop_distance_m(), gt) {
+                (Some(d), Some(g)) if g > 0.0 => Some(d / g),
+                _ => None,
+            };
+        }
+    }
+}
+
+/// A 95 % bootstrap confidence interval.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Interval {
+    pub low: f64,
+    pub high: f64,
+}
+
+/// One estimator over the sweep.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct EstimatorStats {
+    pub estimator: String,
+    /// Runs with a ratio (both it and `gt` finished).
+    pub runs: usize,
+    pub failed: usize,
+    pub mean: f64,
+    pub mean_ci: Interval,
+    pub median: f64,
+    pub median_ci: Interval,
+    pub p95: f64,
+    pub worst: f64,
+    /// Share of the runs it stops shorter than `rls` / `fixed` on (where those ran).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub beats_rls: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub beats_fixed: Option<f64>,
+    /// Runs in which the wheel locked, and those of them in which `gt`'s did not.
+    pub wheel_locks: usize,
+    pub locks_gt_avoids: usize,
+}
+
+/// A run worth a look: the largest ratios.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct WorstRun {
+    pub run: u64,
+    pub estimator: String,
+    pub ratio_to_gt: f64,
+    pub tags: Vec<String>,
+}
+
+/// What `report.json` holds.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Report {
+    pub sweep: String,
+    pub runs: u64,
+    pub estimators: Vec<EstimatorStats>,
+    /// Per class of scenario (`named`, `burckhardt`, …, or the suite scenario), per estimator.
+    pub by_class: BTreeMap<String, Vec<EstimatorStats>>,
+    pub worst: Vec<WorstRun>,
+    pub errors: Vec<Row>,
+}
+
+fn quantile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    let pos = q * (sorted.len() - 1) as f64;
+    let (i, frac) = (pos.floor() as usize, pos - pos.floor());
+    let next = sorted[(i + 1).min(sorted.len() - 1)];
+    sorted[i] + frac * (next - sorted[i])
+}
+
+/// 95 % percentile-bootstrap interval of `statistic` over `values`, 1000 resamples, seeded so
+/// the same rows give the same report.
+fn bootstrap(values: &[f64], statistic: impl Fn(&mut [f64]) -> f64) -> Interval {
+    if values.len() < 2 {
+        let v = values.first().copied().unwrap_or(f64::NAN);
+        return Interval { low: v, high: v };
+    }
+    let mut rng = StdRng::seed_from_u64(0x5eed);
+    let mut sample = vec![0.0; values.len()];
+    let mut stats: Vec<f64> = (0..1000)
+        .map(|_| {
+            for s in sample.iter_mut() {
+                *s = values[rng.random_range(0..values.len())];
+            }
+            statistic(&mut sample)
+        })
+        .collect();
+    stats.sort_by(f64::total_cmp);
+    Interval {
+        low: quantile(&stats, 0.025),
+        high: quantile(&stats, 0.975),
+    }
+}
+
+fn mean(v: &mut [f64]) -> f64 {
+    v.iter().sum::<f64>() / v.len() as f64
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    quantile(v, 0.5)
+}
+
+fn find<'a>(rows: &[&'a Row], name: &str) -> Option<&'a Row> {
+    rows.iter().find(|r| r.estimator == name).copied()
+}
+
+/// `estimator`'s statistics over the runs of `by_run` (rows of one run each).
+fn stats(estimator: &str, by_run: &BTreeMap<u64, Vec<&Row>>) -> EstimatorStats {
+    let mut ratios = Vec::new();
+    let (mut failed, mut locks, mut locks_gt_avoids) = (0, 0, 0);
+    let (mut vs_rls, mut vs_fixed) = ((0usize, 0usize), (0usize, 0usize));
+    for rows in by_run.values() {
+        let Some(row) = find(rows, estimator) else {
+            continue;
+        };
+        if row.error.is_some() {
+            failed += 1;
+            continue;
+        }
+        if row.wheel_locked() {
+            locks += 1;
+            if !find(rows, "gt").is_some_and(Row::wheel_locked) {
+                locks_gt_avoids += 1;
+            }
+        }
+        let Some(ratio) = row.ratio_to_gt else {
+            continue;
+        };
+        ratios.push(ratio);
+        for (other, tally) in [("rls", &mut vs_rls), ("fixed", &mut vs_fixed)] {
+            if let Some(theirs) = find(rows, other).and_then(|r| r.ratio_to_gt) {
+                tally.1 += 1;
+                tally.0 += usize::from(ratio < theirs);
+            }
+        }
+    }
+    let mut sorted = ratios.clone();
+    sorted.sort_by(f64::total_cmp);
+    let share = |(wins, of): (usize, usize)| {
+        (of > 0 && estimator != "rls" && estimator != "fixed").then(|| wins as f64 / of as f64)
+    };
+    EstimatorStats {
+        estimator: estimator.to_owned(),
+        runs: ratios.len(),
+        failed,
+        mean: if ratios.is_empty() {
+            f64::NAN
+        } else {
+            mean(&mut ratios.clone())
+        },
+        mean_ci: bootstrap(&ratios, mean),
+        median: quantile(&sorted, 0.5),
+        median_ci: bootstrap(&ratios, median),
+        p95: quantile(&sorted, 0.95),
+        worst: sorted.last().copied().unwrap_or(f64::NAN),
+        beats_rls: if estimator == "rls" {
+            None
+        } else {
+            share(vs_rls)
+        },
+        beats_fixed: if estimator == "fixed" {
+            None
+        } else {
+            share(vs_fixed)
+        },
+        wheel_locks: locks,
+        locks_gt_avoids,
+    }
+}
+
+impl Report {
+    /// The report of `rows` (any order), for the estimators in `order`.
+    pub fn new(sweep: &str, order: &[String], rows: &[Row]) -> Self {
+        let mut by_run: BTreeMap<u64, Vec<&Row>> = BTreeMap::new();
+        for row in rows {
+            by_run.entry(row.run).or_default().push(row);
+        }
+        let estimators = order.iter().map(|e| stats(e, &by_run)).collect();
+        let mut classes: BTreeMap<String, BTreeMap<u64, Vec<&Row>>> = BTreeMap::new();
+        for (run, rows) in &by_run {
+            for tag in rows.first().map(|r| r.tags.as_slice()).unwrap_or_default() {
+                classes
+                    .entry(tag.clone())
+                    .or_default()
+                    .insert(*run, rows.clone());
+            }
+        }
+        let by_class = classes
+            .iter()
+            .map(|(class, runs)| {
+                (
+                    class.clone(),
+                    order.iter().map(|e| stats(e, runs)).collect(),
+                )
+            })
+            .collect();
+        let mut worst: Vec<WorstRun> = rows
+            .iter()
+            .filter(|r| r.estimator != "gt")
+            .filter_map(|r| {
+                Some(WorstRun {
+                    run: r.run,
+                    estimator: r.estimator.clone(),
+                    ratio_to_gt: r.ratio_to_gt?,
+                    tags: r.tags.clone(),
+                })
+            })
+            .collect();
+        worst.sort_by(|a, b| {
+            b.ratio_to_gt
+                .total_cmp(&a.ratio_to_gt)
+                .then(a.run.cmp(&b.run))
+        });
+        worst.truncate(10);
+        Self {
+            sweep: sweep.to_owned(),
+            runs: by_run.len() as u64,
+            estimators,
+            by_class,
+            worst,
+            errors: rows.iter().filter(|r| r.error.is_some()).cloned().collect(),
+        }
+    }
+
+    /// `report.md`: the tables, the worst runs with the commands that re-run them, the figure.
+    pub fn markdown(&self, spec_path: &str, figure: Option<&str>) -> String {
+        let mut md = format!("# Sweep `{}`: {} runs\n\n", self.sweep, self.runs);
+        md += "Stopping distance over `gt`'s on the same drawn scenario (1.000 = braking as if λ* \
+               were known); 95 % bootstrap intervals; wins are runs stopped shorter than `rls` / \
+               `fixed`; locks `gt` avoids are runs where the wheel locked and `gt`'s did not.\n\n";
+        md += &table(&self.estimators);
+        if let Some(figure) = figure {
+            let _ = writeln!(md, "\n![ratio to gt, cumulative]({figure})\n");
+        }
+        md += "\n## By class of scenario\n";
+        for (class, stats) in &self.by_class {
+            let _ = writeln!(
+                md,
+                "\n### {class} ({} runs)\n",
+                stats.iter().map(|s| s.runs + s.failed).max().unwrap_or(0)
+            );
+            md += &table(stats);
+        }
+        md += "\n## Worst runs\n\n| run | estimator | ratio | classes | re-run |\n|---:|---|---:|---|---|\n";
+        for w in &self.worst {
+            let _ = writeln!(
+                md,
+                "| {} | {} | {:.3} | {} | `slipstream sweep {spec_path} --draw {} > run-{}.toml && slipstream run --scenario run-{}.toml --estimator {}` |",
+                w.run, w.estimator, w.ratio_to_gt, w.tags.join(", "), w.run, w.run, w.run, w.estimator
+            );
+        }
+        if !self.errors.is_empty() {
+            md += "\n## Failed runs\n\n";
+            for e in &self.errors {
+                let _ = writeln!(
+                    md,
+                    "- run {} `{}`: {}",
+                    e.run,
+                    e.estimator,
+                    e.error.as_deref().unwrap_or("")
+                );
+            }
+        }
+        md
+    }
+}
+
+fn table(stats: &[EstimatorStats]) -> String {
+    let pct = |v: Option<f64>| v.map_or("–".to_owned(), |v| format!("{:.0} %", 100.0 * v));
+    let mut md = "| estimator | runs | mean [95 % CI] | median [95 % CI] | p95 | worst | beats rls | beats fixed | locks (gt avoids) | failed |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n".to_owned();
+    for s in stats {
+        let _ = writeln!(
+            md,
+            "| {} | {} | {:.4} [{:.4}, {:.4}] | {:.4} [{:.4}, {:.4}] | {:.4} | {:.4} | {} | {} | {} ({}) | {} |",
+            s.estimator, s.runs, s.mean, s.mean_ci.low, s.mean_ci.high, s.median,
+            s.median_ci.low, s.median_ci.high, s.p95, s.worst, pct(s.beats_rls),
+            pct(s.beats_fixed), s.wheel_locks, s.locks_gt_avoids, s.failed
+        );
+    }
+    md
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn row(run: u64, estimator: &str, distance: f64, locked: bool) -> Row {
+        Row {
+            run,
+            estimator: estimator.to_owned(),
+            tags: vec!["named".to_owned()],
+            scenario: String::new(),
+            summary: Some(serde_json::json!({"stop_distance_m": distance, "wheel_locked": locked})),
+            ratio_to_gt: None,
+            error: None,
+        }
+    }
+
+    #[test]
+    fn ratios_wins_locks_and_quantiles() {
+        let mut rows = Vec::new();
+        for run in 0..20u64 {
+            let mut r = vec![
+                row(run, "gt", 100.0, false),
+                row(run, "rls", 100.0 + run as f64, false),
+                row(run, "kal", 110.0 - run as f64, run == 3),
+            ];
+            Row::set_ratios(&mut r);
+            rows.extend(r);
+        }
+        rows.push(Row {
+            error: Some("boom".into()),
+            summary: None,
+            ..row(20, "kal", 0.0, false)
+        });
+        let order = ["gt", "rls", "kal"].map(String::from);
+        let report = Report::new("t", &order, &rows);
+        let kal = &report.estimators[2];
+        assert_eq!((kal.runs, kal.failed), (20, 1));
+        assert!((kal.median - 1.005).abs() < 1e-12, "{kal:?}");
+        assert!((kal.worst - 1.10).abs() < 1e-12);
+        // kal is shorter than rls where 110 − k < 100 + k, i.e. k ≥ 6: 14 of 20.
+        assert_eq!(kal.beats_rls, Some(0.7));
+        assert_eq!((kal.wheel_locks, kal.locks_gt_avoids), (1, 1));
+        assert!(kal.median_ci.low <= kal.median && kal.median <= kal.median_ci.high);
+        assert!(kal.mean_ci.low < kal.mean_ci.high);
+        let gt = &report.estimators[0];
+        assert_eq!((gt.median, gt.worst), (1.0, 1.0));
+        assert_eq!(report.worst[0].ratio_to_gt, 1.19);
+        assert_eq!(report.errors.len(), 1);
+        assert!(report.markdown("s.toml", None).contains("--draw 19"));
+    }
+}

@@ -1,0 +1,415 @@
+//! The sweep spec: TOML, refused with the file, line and field of what is wrong.
+
+use serde::Deserialize;
+use slipstream_scenarios::{ScenarioError, Source};
+use slipstream_schemas::{SurfaceCode, VariantCode};
+use toml::Spanned;
+
+/// Why a spec was refused.
+#[derive(Debug, thiserror::Error)]
+pub enum SpecError {
+    #[error("cannot read sweep spec {path}: {reason}")]
+    Read { path: String, reason: String },
+    #[error(transparent)]
+    Invalid(#[from] ScenarioError),
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawSpec {
+    name: Spanned<String>,
+    #[serde(default)]
+    description: String,
+    estimators: Spanned<Vec<Spanned<String>>>,
+    runs: Spanned<u64>,
+    #[serde(default = "one")]
+    seed: u64,
+    suite: Option<Spanned<RawSuite>>,
+    draw: Option<Spanned<RawDraw>>,
+}
+
+fn one() -> u64 {
+    1
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawSuite {
+    /// Scenarios of the suite (all by default).
+    scenarios: Option<Vec<Spanned<String>>>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawDraw {
+    segments: Spanned<[u32; 2]>,
+    #[serde(default = "both_bases")]
+    boundaries: Vec<Spanned<String>>,
+    segment_s: Spanned<[f64; 2]>,
+    segment_m: Spanned<[f64; 2]>,
+    #[serde(default)]
+    weights: RawWeights,
+    named: Option<Vec<Spanned<String>>>,
+    burckhardt: Spanned<RawBurckhardt>,
+    pacejka: Spanned<RawPacejka>,
+    initial_speed_mps: Spanned<[f64; 2]>,
+    #[serde(default = "unit_range")]
+    noise_scale: Spanned<[f64; 2]>,
+    #[serde(default = "reference")]
+    vehicles: Vec<Spanned<String>>,
+    #[serde(default = "stop_speed")]
+    stop_speed_mps: f64,
+    #[serde(default = "time_limit")]
+    time_limit_s: f64,
+}
+
+fn both_bases() -> Vec<Spanned<String>> {
+    ["time", "position"]
+        .map(|b| Spanned::new(0..0, b.to_owned()))
+        .into()
+}
+fn unit_range() -> Spanned<[f64; 2]> {
+    Spanned::new(0..0, [1.0, 1.0])
+}
+fn reference() -> Vec<Spanned<String>> {
+    vec![Spanned::new(0..0, "reference".to_owned())]
+}
+fn stop_speed() -> f64 {
+    15.0
+}
+fn time_limit() -> f64 {
+    120.0
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawWeights {
+    named: f64,
+    burckhardt: f64,
+    pacejka: f64,
+}
+
+impl Default for RawWeights {
+    fn default() -> Self {
+        Self {
+            named: 1.0,
+            burckhardt: 1.0,
+            pacejka: 1.0,
+        }
+    }
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawBurckhardt {
+    c1: [f64; 2],
+    c2: [f64; 2],
+    c3: [f64; 2],
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawPacejka {
+    b: [f64; 2],
+    c: [f64; 2],
+    d: [f64; 2],
+    e: [f64; 2],
+}
+
+/// How each run's scenario is drawn.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Draw {
+    /// The suite's scenarios in turn, each with a new sensor-noise seed: run `i` is scenario
+    /// `i mod n` with seed `seed + i / n`.
+    Suite { scenarios: Vec<String> },
+    /// Random runways.
+    Random(Box<RandomDraw>),
+}
+
+/// The distributions of a random draw; every range is `[low, high]`, drawn uniformly.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RandomDraw {
+    /// Number of segments, inclusive, within 1–4.
+    pub segments: [u32; 2],
+    /// Whether segment boundaries may be by time and by position (drawn per run).
+    pub by_time: bool,
+    pub by_position: bool,
+    /// Length of a bounded segment [s] or [m].
+    pub segment_s: [f64; 2],
+    pub segment_m: [f64; 2],
+    /// Relative weights of a named surface, a random Burckhardt curve, a random Pacejka curve.
+    pub weights: [f64; 3],
+    pub named: Vec<SurfaceCode>,
+    pub burckhardt: [[f64; 2]; 3],
+    pub pacejka: [[f64; 2]; 4],
+    pub initial_speed_mps: [f64; 2],
+    /// Multiplies the default sensor noise.
+    pub noise_scale: [f64; 2],
+    pub vehicles: Vec<String>,
+    pub stop_speed_mps: f64,
+    pub time_limit_s: f64,
+}
+
+/// A parsed sweep spec.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Spec {
+    pub name: String,
+    pub description: String,
+    /// The estimators compared; `gt` also runs on every scenario (the ratios' reference).
+    pub estimators: Vec<VariantCode>,
+    pub runs: u64,
+    pub seed: u64,
+    pub draw: Draw,
+}
+
+impl Spec {
+    /// Reads and parses a spec file.
+    pub fn load(path: &std::path::Path) -> Result<Self, SpecError> {
+        let text = std::fs::read_to_string(path).map_err(|e| SpecError::Read {
+            path: path.display().to_string(),
+            reason: e.to_string(),
+        })?;
+        Self::parse(&path.display().to_string(), &text)
+    }
+
+    /// Parses a spec; `file` names it in errors.
+    pub fn parse(file: &str, text: &str) -> Result<Self, SpecError> {
+        let src = Source { file, text };
+        let raw: RawSpec = toml::from_str(text).map_err(|e| src.toml_error(&e))?;
+        let mut estimators = Vec::new();
+        for name in raw.estimators.get_ref() {
+            let v =
+                VariantCode::from_name(name.get_ref()).map_err(|e| src.at(name, e.to_string()))?;
+            if !estimators.contains(&v) {
+                estimators.push(v);
+            }
+        }
+        if estimators.is_empty() {
+            return Err(src
+                .at(&raw.estimators, "name at least one estimator")
+                .into());
+        }
+        if *raw.runs.get_ref() == 0 {
+            return Err(src.at(&raw.runs, "a sweep needs at least one run").into());
+        }
+        let draw = match (raw.suite, raw.draw) {
+            (Some(suite), None) => suite_draw(&src, suite.get_ref())?,
+            (None, Some(draw)) => Draw::Random(Box::new(random_draw(&src, draw.get_ref())?)),
+            _ => {
+                return Err(src
+                    .error(
+                        0..0,
+                        Some("draw"),
+                        "give exactly one of `[suite]` or `[draw]`",
+                    )
+                    .into())
+            }
+        };
+        Ok(Self {
+            name: raw.name.into_inner(),
+            description: raw.description,
+            estimators,
+            runs: *raw.runs.get_ref(),
+            seed: raw.seed,
+            draw,
+        })
+    }
+}
+
+fn suite_draw(src: &Source<'_>, raw: &RawSuite) -> Result<Draw, ScenarioError> {
+    let scenarios = match &raw.scenarios {
+        None => slipstream_scenarios::SUITE
+            .iter()
+            .map(|s| s.to_string())
+            .collect(),
+        Some(names) => {
+            let mut out = Vec::new();
+            for name in names {
+                if !slipstream_scenarios::SUITE.contains(&name.get_ref().as_str()) {
+                    let valid = slipstream_scenarios::SUITE.join(", ");
+                    return Err(src.at(
+                        name,
+                        format!(
+                            "`{}` is not a suite scenario; valid: {valid}",
+                            name.get_ref()
+                        ),
+                    ));
+                }
+                out.push(name.get_ref().clone());
+            }
+            out
+        }
+    };
+    if scenarios.is_empty() {
+        return Err(src.error(0..0, Some("suite.scenarios"), "name at least one scenario"));
+    }
+    Ok(Draw::Suite { scenarios })
+}
+
+/// A `[low, high]` range with `low ≤ high`, both finite and within `bounds`.
+fn range(
+    src: &Source<'_>,
+    value: &Spanned<[f64; 2]>,
+    what: &str,
+    bounds: (f64, f64),
+) -> Result<[f64; 2], ScenarioError> {
+    let [lo, hi] = *value.get_ref();
+    if !(lo.is_finite() && hi.is_finite() && lo <= hi && lo >= bounds.0 && hi <= bounds.1) {
+        return Err(src.at(
+            value,
+            format!(
+                "{what} must be [low, high] with {} ≤ low ≤ high ≤ {}, got [{lo}, {hi}]",
+                bounds.0, bounds.1
+            ),
+        ));
+    }
+    Ok([lo, hi])
+}
+
+fn random_draw(src: &Source<'_>, raw: &RawDraw) -> Result<RandomDraw, ScenarioError> {
+    let [lo, hi] = *raw.segments.get_ref();
+    if !(1 <= lo && lo <= hi && hi <= 4) {
+        return Err(src.at(
+            &raw.segments,
+            format!("segments must be [low, high] within 1–4, got [{lo}, {hi}]"),
+        ));
+    }
+    let (mut by_time, mut by_position) = (false, false);
+    for b in &raw.boundaries {
+        match b.get_ref().as_str() {
+            "time" => by_time = true,
+            "position" => by_position = true,
+            other => {
+                return Err(src.at(
+                    b,
+                    format!("unknown boundary `{other}`; valid: time, position"),
+                ))
+            }
+        }
+    }
+    if !(by_time || by_position) {
+        return Err(src.error(0..0, Some("draw.boundaries"), "name time, position or both"));
+    }
+    let w = &raw.weights;
+    let weights = [w.named, w.burckhardt, w.pacejka];
+    if weights.iter().any(|w| !(w.is_finite() && *w >= 0.0)) || weights.iter().sum::<f64>() <= 0.0 {
+        return Err(src.error(
+            0..0,
+            Some("draw.weights"),
+            format!("weights must be ≥ 0 and not all 0, got {weights:?}"),
+        ));
+    }
+    let named = match &raw.named {
+        None => SurfaceCode::ALL
+            .iter()
+            .copied()
+            .filter(|c| *c != SurfaceCode::Custom)
+            .collect(),
+        Some(names) => names
+            .iter()
+            .map(|n| {
+                SurfaceCode::from_name(n.get_ref())
+                    .ok()
+                    .filter(|c| *c != SurfaceCode::Custom)
+                    .ok_or_else(|| src.at(n, format!("unknown surface `{}`", n.get_ref())))
+            })
+            .collect::<Result<_, _>>()?,
+    };
+    let b = raw.burckhardt.get_ref();
+    let p = raw.pacejka.get_ref();
+    let positive = (1e-6, 1e6);
+    let spanned = |v: [f64; 2], at: &Spanned<RawBurckhardt>| Spanned::new(at.span(), v);
+    let spanned_p = |v: [f64; 2]| Spanned::new(raw.pacejka.span(), v);
+    for vehicle in &raw.vehicles {
+        if !["reference", "paper-text"].contains(&vehicle.get_ref().as_str()) {
+            return Err(src.at(
+                vehicle,
+                format!(
+                    "unknown vehicle `{}`; valid: reference, paper-text",
+                    vehicle.get_ref()
+                ),
+            ));
+        }
+    }
+    Ok(RandomDraw {
+        segments: [lo, hi],
+        by_time,
+        by_position,
+        segment_s: range(src, &raw.segment_s, "segment_s", positive)?,
+        segment_m: range(src, &raw.segment_m, "segment_m", positive)?,
+        weights,
+        named,
+        burckhardt: [
+            range(
+                src,
+                &spanned(b.c1, &raw.burckhardt),
+                "burckhardt.c1",
+                (0.0, 10.0),
+            )?,
+            range(
+                src,
+                &spanned(b.c2, &raw.burckhardt),
+                "burckhardt.c2",
+                positive,
+            )?,
+            range(
+                src,
+                &spanned(b.c3, &raw.burckhardt),
+                "burckhardt.c3",
+                (0.0, 10.0),
+            )?,
+        ],
+        pacejka: [
+            range(src, &spanned_p(p.b), "pacejka.b", positive)?,
+            range(src, &spanned_p(p.c), "pacejka.c", positive)?,
+            range(src, &spanned_p(p.d), "pacejka.d", positive)?,
+            range(src, &spanned_p(p.e), "pacejka.e", (-10.0, 1.0))?,
+        ],
+        initial_speed_mps: range(
+            src,
+            &raw.initial_speed_mps,
+            "initial_speed_mps",
+            (1.0, 200.0),
+        )?,
+        noise_scale: range(src, &raw.noise_scale, "noise_scale", (0.0, 100.0))?,
+        vehicles: raw.vehicles.iter().map(|v| v.get_ref().clone()).collect(),
+        stop_speed_mps: raw.stop_speed_mps,
+        time_limit_s: raw.time_limit_s,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shipped_specs_parse() {
+        for file in ["generalisation.toml", "paper.toml"] {
+            let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("../sweeps")
+                .join(file);
+            let spec = Spec::load(&path).unwrap_or_else(|e| panic!("{file}: {e}"));
+            assert!(spec.runs > 0 && !spec.estimators.is_empty(), "{spec:?}");
+        }
+    }
+
+    #[test]
+    fn errors_name_the_line_and_field() {
+        let text = "name = \"x\"\nestimators = [\"kal\", \"lstm\"]\nruns = 3\n[suite]\n";
+        let e = Spec::parse("x.toml", text).unwrap_err().to_string();
+        assert!(
+            e.starts_with("x.toml:2:") && e.contains("lstm") && e.contains("estimators"),
+            "{e}"
+        );
+        let text =
+            "name = \"x\"\nestimators = [\"kal\"]\nruns = 3\n[suite]\nscenarios = [\"moon\"]\n";
+        let e = Spec::parse("x.toml", text).unwrap_err().to_string();
+        assert!(e.starts_with("x.toml:5:") && e.contains("moon"), "{e}");
+        let text = "name = \"x\"\nestimators = [\"kal\"]\nruns = 3\n";
+        let e = Spec::parse("x.toml", text).unwrap_err().to_string();
+        assert!(e.contains("exactly one of `[suite]` or `[draw]`"), "{e}");
+        let text = "name = \"x\"\nestimators = [\"kal\"]\nrun = 3\n[suite]\n";
+        let e = Spec::parse("x.toml", text).unwrap_err().to_string();
+        assert!(e.contains("x.toml:3:") && e.contains("run"), "{e}");
+    }
+}
