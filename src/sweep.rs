@@ -144,6 +144,9 @@ fn run_all(spec: &Spec, runner: &Runner, indices: &[u64], jobs: usize) -> Result
         .num_threads(threads)
         .build()
         .context("starting the sweep's threads")?;
+    // Without a terminal (a log file, a cluster task) the bar is hidden: a line per tenth.
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    let tenth = indices.len().div_ceil(10).max(1);
     let per_run: Vec<Vec<Row>> = pool.install(|| {
         use rayon::prelude::*;
         indices
@@ -151,6 +154,10 @@ fn run_all(spec: &Spec, runner: &Runner, indices: &[u64], jobs: usize) -> Result
             .map(|&run| {
                 let rows = runner.run(spec, run, &variants);
                 bar.inc(1);
+                let n = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+                if bar.is_hidden() && (n % tenth == 0 || n == indices.len()) {
+                    eprintln!("sweep {}: {n}/{} runs", spec.name, indices.len());
+                }
                 rows
             })
             .collect()
