@@ -93,8 +93,8 @@ struct Comparison {
 fn default_variants(loop_mode: LoopMode) -> Vec<VariantCode> {
     use VariantCode::*;
     match loop_mode {
-        LoopMode::Closed => vec![Gt, Fixed, Rls, MlpS, MlpD, Kal],
-        LoopMode::Open => vec![Rls, MlpS, MlpD, Kal],
+        LoopMode::Closed => vec![Gt, Fixed, Rls, RlsCd, MlpS, MlpD, Kal],
+        LoopMode::Open => vec![Rls, RlsCd, MlpS, MlpD, Kal],
     }
 }
 

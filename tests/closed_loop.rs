@@ -183,3 +183,25 @@ fn rmse_is_that_of_the_offered_set_point() {
         .all(|r| r.estimate.optimal_slip == EstimatorConfig::DEFAULT_FIXED_SLIP));
     assert!(summary.rmse > 0.04);
 }
+
+#[test]
+fn rls_cd_stops_within_two_percent_of_gt_where_rls_does_not() {
+    for name in ["d", "w", "s", "dws", "sws", "sds"] {
+        let gt = run(&config(name, VariantCode::Gt)).unwrap().stop_distance_m;
+        let cd = run(&config(name, VariantCode::RlsCd)).unwrap();
+        assert!(cd.stopped, "{name}: {cd:?}");
+        assert!(
+            cd.stop_distance_m <= 1.02 * gt,
+            "{name}: rls-cd {} m against gt {gt} m",
+            cd.stop_distance_m
+        );
+    }
+    // Starting on snow, plain rls keeps the snow curve on dry asphalt; rls-cd refits.
+    let rls = run(&config("sds", VariantCode::Rls))
+        .unwrap()
+        .stop_distance_m;
+    let cd = run(&config("sds", VariantCode::RlsCd))
+        .unwrap()
+        .stop_distance_m;
+    assert!(cd < 0.6 * rls, "sds: rls-cd {cd} m, rls {rls} m");
+}

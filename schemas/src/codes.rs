@@ -127,6 +127,8 @@ code_enum! {
         MlpD = 5, "mlp-d",
         /// MC-dropout MLP followed by a Kalman filter.
         Kal = 6, "kal",
+        /// `rls` that restarts its covariance when the runway stops fitting the curve.
+        RlsCd = 7, "rls-cd",
     }
 }
 
@@ -182,7 +184,7 @@ mod tests {
         let err = VariantCode::from_name("lstm").unwrap_err();
         assert_eq!(
             err.to_string(),
-            "unknown estimator variant `lstm`; valid: gt, fixed, rls, mlp-s, mlp-d, kal"
+            "unknown estimator variant `lstm`; valid: gt, fixed, rls, mlp-s, mlp-d, kal, rls-cd"
         );
         assert!(SurfaceCode::from_code(99).is_err());
     }

@@ -1,7 +1,9 @@
 //! Variants as named configurations of the one estimator pipeline.
 
 use crate::learned::{self, Learned, LearnedConfig, ModelError, NetworkKind};
-use crate::variants::{FixedSetPoint, GroundTruth, OptimalSlipEstimator, Rls, RlsConfig};
+use crate::variants::{
+    ChangeDetection, FixedSetPoint, GroundTruth, OptimalSlipEstimator, Rls, RlsConfig,
+};
 use crate::{Estimator, InverseModelConfig};
 use slipstream_schemas::VariantCode;
 use slipstream_vehicle::Vehicle;
@@ -43,13 +45,17 @@ impl EstimatorConfig {
     pub fn for_variant(variant: VariantCode) -> Self {
         let filtered = matches!(
             variant,
-            VariantCode::Rls | VariantCode::MlpS | VariantCode::MlpD
+            VariantCode::Rls | VariantCode::RlsCd | VariantCode::MlpS | VariantCode::MlpD
         );
+        let rls = RlsConfig {
+            change_detection: (variant == VariantCode::RlsCd).then_some(ChangeDetection::DEFAULT),
+            ..RlsConfig::default()
+        };
         Self {
             variant,
             inverse_model: InverseModelConfig::default(),
             fixed_slip: Self::DEFAULT_FIXED_SLIP,
-            rls: RlsConfig::default(),
+            rls,
             learned: LearnedConfig::default(),
             output_filter_tau_s: filtered.then_some(Self::OUTPUT_FILTER_TAU_S),
         }
@@ -93,7 +99,7 @@ impl EstimatorConfig {
             VariantCode::Fixed => Box::new(FixedSetPoint {
                 slip: self.fixed_slip,
             }),
-            VariantCode::Rls => Box::new(Rls::new(self.rls)),
+            VariantCode::Rls | VariantCode::RlsCd => Box::new(Rls::new(self.rls)),
             VariantCode::MlpS | VariantCode::MlpD | VariantCode::Kal => Box::new(self.learned()?),
         };
         Ok(Estimator::new(

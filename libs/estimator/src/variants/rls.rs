@@ -26,6 +26,28 @@ pub struct RlsConfig {
     /// a 20 s stop) until noise throws the fit about. Scaling P back to this trace keeps the
     /// filter alert without that blow-up; `None` is plain RLS.
     pub max_covariance_trace: Option<f64>,
+    /// `rls-cd`: restart the covariance at P0 when the surface changes (see
+    /// [`ChangeDetection`]); `None` is the paper's `rls`.
+    pub change_detection: Option<ChangeDetection>,
+}
+
+/// A change of surface, told by the fit: |μ̂ − H(λ̂) θ| above `innovation` for `ticks`
+/// updates in a row. The fitted curve then describes the runway left behind, and with the
+/// slip held at its set point the data cannot move it: one point of the new curve, repeated.
+/// Restarting P at P0 (θ kept) lets the next pairs reshape the fit as if it were new. The
+/// defaults were chosen on the suite (`sim`, all 17 scenarios; BENCHMARKS.md): 0.02 is about
+/// seven times μ̂'s noise, and 10 ticks let a lone outlier pass.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ChangeDetection {
+    pub innovation: f64,
+    pub ticks: u32,
+}
+
+impl ChangeDetection {
+    pub const DEFAULT: Self = Self {
+        innovation: 0.02,
+        ticks: 10,
+    };
 }
 
 impl Default for RlsConfig {
@@ -35,6 +57,7 @@ impl Default for RlsConfig {
             initial_covariance: 20.0,
             initial_parameters: [0.61, -0.225, 0.09, -0.595, -0.125],
             max_covariance_trace: Some(100.0),
+            change_detection: None,
         }
     }
 }
@@ -143,6 +166,10 @@ pub struct Rls {
     covariance: Matrix5,
     peaks: PeakFinder,
     optimal_slip: f64,
+    /// Updates in a row whose innovation exceeded the change threshold.
+    surprised: u32,
+    /// Covariance restarts so far (`rls-cd`).
+    restarts: u64,
 }
 
 impl Rls {
@@ -156,7 +183,14 @@ impl Rls {
             covariance: Matrix5::identity() * config.initial_covariance,
             peaks,
             optimal_slip,
+            surprised: 0,
+            restarts: 0,
         }
+    }
+
+    /// How often `rls-cd` restarted its covariance on a change of surface.
+    pub fn restarts(&self) -> u64 {
+        self.restarts
     }
 
     /// Current parameter estimate θ.
@@ -172,6 +206,18 @@ impl Rls {
         let denominator = self.config.forgetting + h.dot(&ph);
         let gain = ph / denominator;
         let innovation = friction - h.dot(&self.theta);
+        if let Some(change) = self.config.change_detection {
+            self.surprised = if innovation.abs() > change.innovation {
+                self.surprised + 1
+            } else {
+                0
+            };
+            if self.surprised >= change.ticks {
+                self.surprised = 0;
+                self.restarts += 1;
+                self.covariance = Matrix5::identity() * self.config.initial_covariance;
+            }
+        }
         let theta = self.theta + gain * innovation;
         let covariance = (self.covariance - gain * ph.transpose()) / self.config.forgetting;
         // A non-finite update (a wild pair) would poison the fit for good: keep the old one.
@@ -192,7 +238,11 @@ impl Rls {
 
 impl OptimalSlipEstimator for Rls {
     fn variant(&self) -> VariantCode {
-        VariantCode::Rls
+        if self.config.change_detection.is_some() {
+            VariantCode::RlsCd
+        } else {
+            VariantCode::Rls
+        }
     }
 
     fn estimate(&mut self, input: &EstimatorInput) -> RawEstimate {
