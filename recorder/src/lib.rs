@@ -211,60 +211,63 @@ pub enum ReadProblem {
     Unreadable(String),
 }
 
-/// One message met by [`for_each_checked_message`].
-#[derive(Debug, Clone, Copy)]
-pub struct CheckedMessage<'a> {
-    pub topic: &'a str,
-    /// The schema name of its channel (empty without a schema).
-    pub schema: &'a str,
-    pub log_time: u64,
-    pub data: &'a [u8],
-}
-
 /// Reads every message of a file in one pass, decompressing each chunk once, and refuses a
 /// damaged chunk before anything inside it is parsed: a size field beyond [`MAX_CHUNK_BYTES`]
 /// (or 1024× the compressed size), zstd content that does not decompress to its stated size
 /// and CRC, or records inside that do not parse. The MCAP crate's own message reader trusts
 /// what it decompresses: a garbage record length inside a damaged chunk makes it allocate that
-/// much and abort the process. A top-level record that does not parse ends the reading with
+/// much and abort the process. Each message comes with its channel and schema, as the MCAP
+/// crate's reader gives them. A top-level record that does not parse ends the reading with
 /// [`ReadProblem::Unreadable`] (a cut file, for one).
 pub fn for_each_checked_message(
     bytes: &[u8],
-    mut each: impl FnMut(CheckedMessage<'_>),
+    mut each: impl FnMut(&mcap::Message<'_>),
 ) -> Result<(), ReadProblem> {
+    use mcap::records::Record;
+    use std::sync::Arc;
     let options = mcap::read::Options::IgnoreEndMagic.into();
     let reader = mcap::read::LinearReader::new_with_options(bytes, options)
         .map_err(|e| ReadProblem::Unreadable(e.to_string()))?;
-    let mut schemas: BTreeMap<u16, String> = BTreeMap::new();
-    let mut channels: BTreeMap<u16, (String, u16)> = BTreeMap::new();
-    let mut visit = |record: mcap::records::Record<'_>,
-                     schemas: &mut BTreeMap<u16, String>,
-                     channels: &mut BTreeMap<u16, (String, u16)>| {
-        match record {
-            mcap::records::Record::Schema { header, .. } => {
-                schemas.insert(header.id, header.name);
-            }
-            mcap::records::Record::Channel(c) => {
-                channels.insert(c.id, (c.topic, c.schema_id));
-            }
-            mcap::records::Record::Message { header, data } => {
-                if let Some((topic, schema_id)) = channels.get(&header.channel_id) {
-                    each(CheckedMessage {
-                        topic,
-                        schema: schemas.get(schema_id).map_or("", String::as_str),
-                        log_time: header.log_time,
-                        data: &data,
-                    });
-                }
-            }
-            _ => {}
+    let mut schemas: BTreeMap<u16, Arc<mcap::Schema<'static>>> = BTreeMap::new();
+    let mut channels: BTreeMap<u16, Arc<mcap::Channel<'static>>> = BTreeMap::new();
+    let mut visit = |record: Record<'_>| match record {
+        Record::Schema { header, data } => {
+            let schema = mcap::Schema {
+                id: header.id,
+                name: header.name,
+                encoding: header.encoding,
+                data: std::borrow::Cow::Owned(data.into_owned()),
+            };
+            schemas.insert(header.id, Arc::new(schema));
         }
+        Record::Channel(c) => {
+            let channel = mcap::Channel {
+                id: c.id,
+                topic: c.topic,
+                schema: schemas.get(&c.schema_id).cloned(),
+                message_encoding: c.message_encoding,
+                metadata: c.metadata,
+            };
+            channels.insert(c.id, Arc::new(channel));
+        }
+        Record::Message { header, data } => {
+            if let Some(channel) = channels.get(&header.channel_id) {
+                each(&mcap::Message {
+                    channel: channel.clone(),
+                    sequence: header.sequence,
+                    log_time: header.log_time,
+                    publish_time: header.publish_time,
+                    data,
+                });
+            }
+        }
+        _ => {}
     };
     for (index, record) in reader.enumerate() {
         let (header, data) = match record {
-            Ok(mcap::records::Record::Chunk { header, data }) => (header, data),
+            Ok(Record::Chunk { header, data }) => (header, data),
             Ok(other) => {
-                visit(other, &mut schemas, &mut channels);
+                visit(other);
                 continue;
             }
             Err(e) => return Err(ReadProblem::Unreadable(format!("record {index}: {e}"))),
@@ -279,7 +282,7 @@ pub fn for_each_checked_message(
                 ))
             })?;
         for record in records {
-            visit(record, &mut schemas, &mut channels);
+            visit(record);
         }
     }
     Ok(())
@@ -323,9 +326,10 @@ fn checked_chunk(
 }
 
 /// Refuses a file with a damaged chunk (see [`for_each_checked_message`]) before another MCAP
-/// reader decompresses it: what `inspect` (which then reads only the summary) and `recover`
-/// (which copies the messages with the MCAP crate's reader, decompressing the chunks again)
-/// use.
+/// reader decompresses it: what `inspect` uses before it reads the summary (which decompresses
+/// nothing), and `recover` before it copies the messages with the MCAP crate's streaming
+/// reader — which decompresses the chunks again, but also saves the messages at the start of
+/// a chunk cut short, which a whole-chunk check cannot.
 /// A record that does not parse ends the check quietly: those readers report it themselves.
 pub fn check_chunks(bytes: &[u8]) -> Result<(), String> {
     match for_each_checked_message(bytes, |_| {}) {

@@ -112,7 +112,7 @@ pub fn parse(path: &Path, bytes: Vec<u8>) -> Result<Recording, ReadError> {
         if bad_message.is_some() {
             return;
         }
-        let decoded = match message.topic {
+        let decoded = match message.channel.topic.as_str() {
             t if t == Measurement::TOPIC => decode(&name, &message, measurements.len()).map(|m| {
                 measurements.push(m);
                 measurement_log_times.push(message.log_time);
@@ -168,7 +168,7 @@ fn manifest(bytes: &[u8]) -> Result<Option<BTreeMap<String, String>>, mcap::Mcap
 
 fn decode<T: Sample>(
     path: &str,
-    message: &slipstream_recorder::CheckedMessage<'_>,
+    message: &mcap::Message<'_>,
     index: usize,
 ) -> Result<T, ReadError> {
     let bad = |reason: String| ReadError::BadMessage {
@@ -177,16 +177,13 @@ fn decode<T: Sample>(
         index: index as u64,
         reason,
     };
-    if message.schema != T::SCHEMA_NAME {
-        let schema = if message.schema.is_empty() {
-            "(none)"
-        } else {
-            message.schema
-        };
+    let schema = message.channel.schema.as_ref().map(|s| s.name.as_str());
+    if schema != Some(T::SCHEMA_NAME) {
         return Err(bad(format!(
-            "schema `{schema}`, expected `{}`",
+            "schema `{}`, expected `{}`",
+            schema.unwrap_or("(none)"),
             T::SCHEMA_NAME
         )));
     }
-    T::from_cdr(message.data).map_err(|e| bad(e.to_string()))
+    T::from_cdr(&message.data).map_err(|e| bad(e.to_string()))
 }
