@@ -69,21 +69,46 @@ struct Runner {
     out: PathBuf,
 }
 
+/// A drawn scenario made ready once for all the estimators of its run.
+enum Prepared {
+    /// Parsed, for the in-process loop.
+    Scenario(Box<slipstream_scenarios::Scenario>),
+    /// Written to a file, for the services of the stack to load.
+    File(PathBuf),
+}
+
 impl Runner {
-    /// One estimator on one drawn scenario: the `sim --json` summary.
-    fn one(&self, run: u64, text: &str, variant: VariantCode) -> Result<serde_json::Value> {
+    /// Run `run`'s scenario text, parsed or written where the stack's processes read it.
+    fn prepare(&self, run: u64, text: &str) -> Result<Prepared> {
         let file = format!("run-{run}.toml");
         if !self.stack {
-            let scenario = slipstream_scenarios::parse(&file, text)?;
-            let config = RunConfig::new(scenario, EstimatorConfig::for_variant(variant));
-            let summary = slipstream_sim::run(&config)?;
-            return Ok(serde_json::to_value(summary)?);
+            return Ok(Prepared::Scenario(Box::new(slipstream_scenarios::parse(
+                &file, text,
+            )?)));
         }
         let dir = self.out.join("scenarios");
         std::fs::create_dir_all(&dir)
             .with_context(|| format!("cannot create {}", dir.display()))?;
         let path = dir.join(&file);
         std::fs::write(&path, text).with_context(|| format!("cannot write {}", path.display()))?;
+        Ok(Prepared::File(path))
+    }
+
+    /// One estimator on one prepared scenario: the `sim --json` summary.
+    fn one(
+        &self,
+        run: u64,
+        prepared: &Prepared,
+        variant: VariantCode,
+    ) -> Result<serde_json::Value> {
+        let path = match prepared {
+            Prepared::Scenario(scenario) => {
+                let config =
+                    RunConfig::new((**scenario).clone(), EstimatorConfig::for_variant(variant));
+                return Ok(serde_json::to_value(slipstream_sim::run(&config)?)?);
+            }
+            Prepared::File(path) => path,
+        };
         let spec = RunSpec::new(&path.display().to_string(), variant);
         let record = self.record.then(|| {
             self.out
@@ -103,10 +128,15 @@ impl Runner {
     /// a row with its error, never a lost row.
     fn run(&self, spec: &Spec, run: u64, variants: &[VariantCode]) -> Vec<Row> {
         let drawn = spec.draw(run);
+        let prepared = self.prepare(run, &drawn.text);
         let mut rows: Vec<Row> = variants
             .iter()
             .map(|v| {
-                let (summary, error) = match self.one(run, &drawn.text, *v) {
+                let result = match &prepared {
+                    Ok(p) => self.one(run, p, *v),
+                    Err(e) => Err(anyhow!("{e:#}")),
+                };
+                let (summary, error) = match result {
                     Ok(s) => (Some(s), None),
                     Err(e) => (None, Some(format!("{e:#}"))),
                 };

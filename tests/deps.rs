@@ -4,27 +4,18 @@
 
 use std::process::Command;
 
-/// `cargo tree` of `package`'s normal dependencies with its default features, one crate name
-/// per line.
-fn tree(package: &str, extra: &[&str]) -> Vec<String> {
+/// Crate names, one per line of `cargo tree -e normal` with `args` (default features).
+fn cargo_tree(args: &[&str]) -> Vec<String> {
     let out = Command::new(env!("CARGO"))
         .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .args([
-            "tree",
-            "--offline",
-            "--locked",
-            "-e",
-            "normal",
-            "--prefix",
-            "none",
-        ])
-        .args(["--format", "{p}", "-p", package])
-        .args(extra)
+        .args(["tree", "--offline", "--locked", "-e", "normal"])
+        .args(["--prefix", "none", "--format", "{p}"])
+        .args(args)
         .output()
         .expect("cargo tree runs");
     assert!(
         out.status.success(),
-        "cargo tree -p {package}: {}",
+        "cargo tree {args:?}: {}",
         String::from_utf8_lossy(&out.stderr)
     );
     String::from_utf8(out.stdout)
@@ -32,6 +23,11 @@ fn tree(package: &str, extra: &[&str]) -> Vec<String> {
         .lines()
         .filter_map(|l| l.split_whitespace().next().map(str::to_owned))
         .collect()
+}
+
+/// `package`'s normal dependencies with its default features (and `extra` arguments).
+fn tree(package: &str, extra: &[&str]) -> Vec<String> {
+    cargo_tree(&[&["-p", package], extra].concat())
 }
 
 fn links(package: &str, dependency: &str) -> bool {
@@ -77,30 +73,8 @@ fn estimator_and_controller_link_no_simulator() {
 
 #[test]
 fn only_the_ipc_layer_names_iceoryx2() {
-    let out = Command::new(env!("CARGO"))
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .args([
-            "tree",
-            "--offline",
-            "--locked",
-            "-e",
-            "normal",
-            "--workspace",
-        ])
-        .args([
-            "--prefix", "none", "--format", "{p}", "-i", "iceoryx2", "--depth", "1",
-        ])
-        .output()
-        .expect("cargo tree runs");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let dependents: Vec<String> = String::from_utf8(out.stdout)
-        .unwrap()
-        .lines()
-        .filter_map(|l| l.split_whitespace().next().map(str::to_owned))
+    let dependents: Vec<String> = cargo_tree(&["--workspace", "-i", "iceoryx2", "--depth", "1"])
+        .into_iter()
         .filter(|c| c != "iceoryx2")
         .collect();
     assert!(!dependents.is_empty());

@@ -208,11 +208,11 @@ fn spawn_services(
     mode: Mode,
     namespace: &str,
     observers: usize,
+    binaries: &[PathBuf],
     children: &mut Vec<(Role, Child)>,
 ) -> Result<()> {
-    for role in SERVICES {
-        let binary = service_binary(role)?;
-        let spawned = child_process(&binary)
+    for (role, binary) in SERVICES.into_iter().zip(binaries) {
+        let spawned = child_process(binary)
             .args(spec.to_args())
             .args(["--namespace", namespace, "--mode", mode.name()])
             .args(["--observers", &observers.to_string()])
@@ -325,9 +325,10 @@ pub fn launch(spec: &RunSpec, options: LaunchOptions) -> Result<StackSummary> {
     let config = spec.run_config()?;
     // Surface a broken configuration here rather than as a dying service.
     config.estimator.build(config.scenario.vehicle)?;
-    for role in SERVICES {
-        service_binary(role)?;
-    }
+    let binaries: Vec<PathBuf> = SERVICES
+        .into_iter()
+        .map(service_binary)
+        .collect::<Result<_>>()?;
     let recorder_binary = options
         .record
         .as_ref()
@@ -361,7 +362,14 @@ pub fn launch(spec: &RunSpec, options: LaunchOptions) -> Result<StackSummary> {
             spawn_recorder(binary, out, &namespace, &manifest)?,
         ));
     }
-    spawn_services(spec, options.mode, &namespace, observers, &mut children)?;
+    spawn_services(
+        spec,
+        options.mode,
+        &namespace,
+        observers,
+        &binaries,
+        &mut children,
+    )?;
 
     let outcome = supervise(&supervisor, &mut children);
     // A dead service's shared memory goes while the others still hold their ends of it.
