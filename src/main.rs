@@ -2,7 +2,7 @@
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
-use slipstream_run::{Mode, RunSpec};
+use slipstream_run::{Mode, Overrun, RunSpec};
 use slipstream_services::{LaunchOptions, TickSink};
 use slipstream_sim::{RunConfig, RunSummary};
 use std::io::Write;
@@ -127,6 +127,11 @@ struct RunArgs {
     /// realtime: 1 kHz on the wall clock with a deadline per tick.
     #[arg(long, value_enum, default_value_t = Mode::default())]
     mode: Mode,
+    /// Realtime: what the plant does after a stall (a tick a period or more late). skip: the
+    /// ticks whose time passed are integrated with the command held, unpublished; stretch:
+    /// the tick clock restarts, simulated time falls behind the wall clock.
+    #[arg(long, value_enum, default_value_t = Overrun::default())]
+    overrun: Overrun,
     /// Record every channel to this MCAP file (default: a new file under runs/).
     #[arg(long, value_name = "FILE.mcap", conflicts_with = "no_record")]
     out: Option<std::path::PathBuf>,
@@ -169,6 +174,7 @@ fn run_stack(args: RunArgs) -> Result<()> {
     };
     let options = LaunchOptions {
         mode: args.mode,
+        overrun: args.overrun,
         sink,
         record,
     };
@@ -183,6 +189,19 @@ fn run_stack(args: RunArgs) -> Result<()> {
         "stack        {} mode, loop latency p50 {:.1} µs, p99 {:.1} µs, max {:.1} µs, {} deadline misses\n",
         summary.mode.name(), l.p50, l.p99, l.max, summary.deadline_misses
     );
+    if summary.overruns > 0 {
+        let longest = summary
+            .overrun_events
+            .iter()
+            .map(|o| o.late_ms)
+            .fold(0.0, f64::max);
+        let caused: u64 = summary.overrun_events.iter().map(|o| o.misses_after).sum();
+        text += &format!(
+            "overruns     {} (policy {}), longest {longest:.1} ms, {caused} of the misses in the 10 ticks after one\n",
+            summary.overruns,
+            args.overrun.name()
+        );
+    }
     if let (Some(path), Some(recorded)) = (&summary.recording, &summary.recorded) {
         let total: u64 = recorded.values().sum();
         let complete = summary

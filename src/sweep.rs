@@ -117,8 +117,8 @@ impl Runner {
         });
         let options = LaunchOptions {
             mode: Mode::Lockstep,
-            sink: None,
             record,
+            ..LaunchOptions::default()
         };
         let summary = slipstream_services::launch(&spec, options)?;
         Ok(serde_json::to_value(summary.run)?)

@@ -37,9 +37,23 @@ fn signal(pid: u32, name: &str) {
 
 /// Ticks missing from the recording: in every fixed-layout topic the ticks (the first field
 /// of each sample, after the CDR header) must run on by one from the first recorded to the
-/// last. Returns (messages, ticks missing).
+/// last, except across the ticks a realtime plant skipped after an overrun (the `skip`
+/// policy), which `/stack/timing` records with the tick after them. Returns (messages, ticks
+/// missing).
 fn gaps(path: &Path) -> Result<(u64, u64), String> {
     let bytes = std::fs::read(path).map_err(|e| e.to_string())?;
+    let tick_of = |data: &[u8], at: usize| u64::from_le_bytes(data[at..at + 8].try_into().unwrap());
+    // Timing: tick at 4, then t_ns, latency, misses, overruns, overrun_ns, skipped_ticks.
+    let mut skipped: BTreeMap<u64, u64> = BTreeMap::new();
+    for message in mcap::MessageStream::new(&bytes).map_err(|e| e.to_string())? {
+        let message = message.map_err(|e| e.to_string())?;
+        if message.channel.topic == "/stack/timing" {
+            let n = tick_of(&message.data, 52);
+            if n > 0 {
+                skipped.insert(tick_of(&message.data, 4), n);
+            }
+        }
+    }
     let mut last: BTreeMap<String, u64> = BTreeMap::new();
     let mut lost = 0u64;
     let mut messages = 0u64;
@@ -49,9 +63,10 @@ fn gaps(path: &Path) -> Result<(u64, u64), String> {
         if message.channel.topic == "/stack/log" {
             continue;
         }
-        let tick = u64::from_le_bytes(message.data[4..12].try_into().unwrap());
+        let tick = tick_of(&message.data, 4);
+        let expected = skipped.get(&tick).copied().unwrap_or(0);
         match last.insert(message.channel.topic.clone(), tick) {
-            Some(previous) => lost += tick.saturating_sub(previous + 1),
+            Some(previous) => lost += tick.saturating_sub(previous + 1 + expected),
             // Every topic starts at tick 0.
             None => lost += tick,
         }

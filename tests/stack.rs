@@ -389,6 +389,65 @@ fn realtime_controller_falls_back_when_the_estimator_stalls() {
     assert_eq!(summary["wheel_locked"], false, "{summary}");
 }
 
+/// Stops the plant for 5 ms about a second into a realtime run, under each overrun policy.
+/// Counted, not timed: the stall is one overrun (however noisy the host, no other overrun of
+/// 4 ms or more falls near it), followed by at most two deadline misses, not a cascade.
+#[test]
+fn a_5_ms_plant_stall_is_one_overrun_and_not_a_cascade_of_misses() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    for policy in ["skip", "stretch"] {
+        let trace = format!("stalled-plant-{policy}.csv");
+        let launcher = slipstream()
+            .args(["run", "--scenario", "d", "--estimator", "rls", "--mode", "realtime"])
+            .args(["--overrun", policy, "--json", "--trace", &trace])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let _guard = Guard(launcher.id());
+        let services = wait_for_services(&launcher);
+        wait_for_ticks(&scratch(&trace), 1000);
+        let plant = services
+            .iter()
+            .find(|(_, n)| n == "slipstream-plant")
+            .unwrap()
+            .0
+            .to_string();
+        Command::new("kill").args(["-STOP", &plant]).status().unwrap();
+        std::thread::sleep(Duration::from_millis(5));
+        Command::new("kill").args(["-CONT", &plant]).status().unwrap();
+        let (out, _) = wait_with_timeout(launcher, Duration::from_secs(30));
+        let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+        assert!(out.status.success(), "{policy}: {stderr}");
+        let summary = json(&out);
+        let events = summary["overrun_events"].as_array().unwrap();
+        // The stall came after tick 1000 was traced, well before tick 2000.
+        let stalls: Vec<&serde_json::Value> = events
+            .iter()
+            .filter(|e| {
+                let tick = e["tick"].as_u64().unwrap();
+                (1000..2000).contains(&tick) && e["late_ms"].as_f64().unwrap() >= 4.0
+            })
+            .collect();
+        assert_eq!(stalls.len(), 1, "{policy}: {events:?}\n{stderr}");
+        let stall = stalls[0];
+        assert!(
+            stall["misses_after"].as_u64().unwrap() <= 2,
+            "{policy}: a cascade: {stall}"
+        );
+        let skipped = stall["skipped_ticks"].as_u64().unwrap();
+        let late = stall["late_ms"].as_f64().unwrap();
+        match policy {
+            // The ticks of the stall's time were skipped: as many as whole periods passed.
+            "skip" => assert_eq!(skipped, late.floor() as u64, "{stall}"),
+            _ => assert_eq!(skipped, 0, "{stall}"),
+        }
+        assert!(summary["overruns"].as_u64().unwrap() >= 1);
+        assert_eq!(summary["stopped"], true, "{policy}: {summary}");
+        assert_eq!(summary["wheel_locked"], false, "{policy}: {summary}");
+    }
+}
+
 #[test]
 fn a_recorder_that_falls_behind_in_realtime_is_reported_loudly() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());

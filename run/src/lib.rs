@@ -6,4 +6,4 @@ pub mod manifest;
 pub mod spec;
 
 pub use manifest::{sha256_hex, Manifest, ManifestError};
-pub use spec::{ControllerArg, Mode, RunSpec, DEFAULT_ESTIMATOR};
+pub use spec::{ControllerArg, Mode, Overrun, RunSpec, DEFAULT_ESTIMATOR};

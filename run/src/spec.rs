@@ -33,6 +33,31 @@ impl Mode {
     }
 }
 
+/// What the realtime plant does when a tick starts a whole period or more late, after a stall
+/// of the host or of the plant itself (SPEC §4). Either way no tick is published into a
+/// deadline that has already passed, so one stall is one overrun, not a run of misses.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Overrun {
+    /// Skip the ticks whose time has passed: the plant integrates them with the last command
+    /// held (as a real wheel would go on turning), publishes nothing for them, and goes on with
+    /// the tick of the current time. Simulated time keeps to the wall clock.
+    #[default]
+    Skip,
+    /// Stretch time: the late tick is run as if on time and the tick clock restarts from it.
+    /// Every tick is published; simulated time falls behind the wall clock by each stall.
+    Stretch,
+}
+
+impl Overrun {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Skip => "skip",
+            Self::Stretch => "stretch",
+        }
+    }
+}
+
 /// A controller gains profile on the command line: one of [`ControllerProfile::ALL`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ControllerArg(pub ControllerProfile);

@@ -100,6 +100,14 @@ sample! {
         pub loop_latency_ns: u64 as "uint64",
         /// Deadline misses since the run started, this tick included.
         pub deadline_misses: u64 as "uint64",
+        /// Overruns since the run started: ticks that started a period or more late.
+        pub overruns: u64 as "uint64",
+        /// When this tick follows an overrun: how late the tick after the stall started [ns];
+        /// 0 otherwise.
+        pub overrun_ns: u64 as "uint64",
+        /// Ticks skipped (integrated with the command held, not published) just before this
+        /// one, by the `skip` overrun policy.
+        pub skipped_ticks: u64 as "uint64",
         /// 1 when command k missed its deadline and the previous one was held.
         pub deadline_missed: u32 as "uint32",
         /// 1 in realtime mode, 0 in lockstep.
@@ -235,7 +243,7 @@ mod tests {
         assert_eq!(std::mem::size_of::<Truth>(), 88);
         assert_eq!(std::mem::size_of::<Estimate>(), 72);
         assert_eq!(std::mem::size_of::<Command>(), 64);
-        assert_eq!(std::mem::size_of::<Timing>(), 40);
+        assert_eq!(std::mem::size_of::<Timing>(), 64);
         assert_eq!(std::mem::size_of::<Log>(), 264);
     }
 
@@ -267,7 +275,7 @@ mod tests {
         assert!(matches!(
             Timing::from_cdr(&cdr[..20]),
             Err(CdrDecodeError::Length {
-                expected: 40,
+                expected: 64,
                 found: 16
             })
         ));

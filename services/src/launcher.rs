@@ -1,13 +1,13 @@
 //! `slipstream run`: starts the service processes of a run in their own namespace, watches
 //! them, assembles the summary from what they publish, and stops them all however it ends.
 
-use crate::observe::{observe, Observed};
+use crate::observe::{observe, Observed, OverrunEvent};
 use anyhow::{anyhow, bail, Context, Result};
 use serde::Serialize;
 use slipstream_ipc::process::{signal_name, terminate, TERMINATED_EXIT_CODE};
 use slipstream_ipc::{self as ipc, Stack};
 use slipstream_plant::PlantStatus;
-use slipstream_run::{Manifest, Mode, RunSpec};
+use slipstream_run::{Manifest, Mode, Overrun, RunSpec};
 use slipstream_schemas::{Role, TOPICS};
 use slipstream_sim::{RunConfig, RunSummary, TickRecord};
 use std::collections::BTreeMap;
@@ -41,6 +41,8 @@ pub enum LaunchError {
 #[derive(Default)]
 pub struct LaunchOptions {
     pub mode: Mode,
+    /// What the realtime plant does after a stall.
+    pub overrun: Overrun,
     /// Gets every complete tick, in order.
     pub sink: Option<Box<dyn TickSink>>,
     /// Record every channel to this MCAP file.
@@ -62,6 +64,12 @@ pub struct StackSummary {
     pub run: RunSummary,
     pub mode: Mode,
     pub deadline_misses: u64,
+    /// Ticks that started a period or more late (stalls), realtime only.
+    pub overruns: u64,
+    /// Ticks the `skip` policy ran unpublished after overruns (counted in `ticks`).
+    pub skipped_ticks: u64,
+    /// The overruns, in order (the first 1,000).
+    pub overrun_events: Vec<OverrunEvent>,
     pub loop_latency_us: Latency,
     /// Ticks per second of wall time, from the first tick to the last.
     pub ticks_per_s: f64,
@@ -205,7 +213,7 @@ fn spawn_recorder(
 /// Starts the plant, estimator and controller; on a failure, stops those already started.
 fn spawn_services(
     spec: &RunSpec,
-    mode: Mode,
+    (mode, overrun): (Mode, Overrun),
     namespace: &str,
     observers: usize,
     binaries: &[PathBuf],
@@ -215,6 +223,7 @@ fn spawn_services(
         let spawned = child_process(binary)
             .args(spec.to_args())
             .args(["--namespace", namespace, "--mode", mode.name()])
+            .args(["--overrun", overrun.name()])
             .args(["--observers", &observers.to_string()])
             .stdin(Stdio::null())
             .spawn()
@@ -271,14 +280,18 @@ fn summarise(
     } else {
         PlantStatus::TimeLimit
     };
-    let run = observed.summary.finish(config, &final_truth, status);
-    if run.ticks != final_truth.tick {
+    let mut run = observed.summary.finish(config, &final_truth, status);
+    // Ticks skipped after an overrun ran in the plant (the command held) but were not
+    // published: they count as executed.
+    if run.ticks + observed.skipped_ticks != final_truth.tick {
         bail!(
-            "recorded {} complete ticks of the {} the plant ran",
+            "recorded {} complete ticks (and {} skipped) of the {} the plant ran",
             run.ticks,
+            observed.skipped_ticks,
             final_truth.tick
         );
     }
+    run.ticks = final_truth.tick;
     let ticks_per_s = match observed.span {
         Some((first, last)) if last > first => {
             (run.ticks.saturating_sub(1)) as f64 / (last - first).as_secs_f64()
@@ -306,6 +319,9 @@ fn summarise(
         run,
         mode,
         deadline_misses: observed.misses,
+        overruns: observed.overruns,
+        skipped_ticks: observed.skipped_ticks,
+        overrun_events: observed.overrun_events,
         loop_latency_us: Latency {
             p50: percentile(&latencies, 0.5),
             p99: percentile(&latencies, 0.99),
@@ -364,7 +380,7 @@ pub fn launch(spec: &RunSpec, options: LaunchOptions) -> Result<StackSummary> {
     }
     spawn_services(
         spec,
-        options.mode,
+        (options.mode, options.overrun),
         &namespace,
         observers,
         &binaries,

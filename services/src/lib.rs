@@ -9,4 +9,5 @@ mod observe;
 pub mod roles;
 
 pub use launcher::{launch, LaunchError, LaunchOptions, StackSummary, TickSink};
-pub use slipstream_run::{Mode, RunSpec};
+pub use observe::OverrunEvent;
+pub use slipstream_run::{Mode, Overrun, RunSpec};

@@ -4,7 +4,7 @@
 use crate::launcher::TickSink;
 use anyhow::{anyhow, Result};
 use slipstream_ipc::{self as ipc, AllChannels, Stack, Wake};
-use slipstream_schemas::{Command, Estimate, Measurement, Truth};
+use slipstream_schemas::{Command, Estimate, Measurement, Timing, Truth};
 use slipstream_sim::{SummaryBuilder, TickRecord};
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -17,10 +17,55 @@ pub(crate) struct Observed {
     pub final_truth: Option<Truth>,
     pub latencies_ns: Vec<u64>,
     pub misses: u64,
+    pub overruns: u64,
+    pub skipped_ticks: u64,
+    pub overrun_events: Vec<OverrunEvent>,
     /// When the first and the last complete tick arrived.
     pub span: Option<(Instant, Instant)>,
     /// Samples seen per topic, in `TOPICS` order: what was published.
     pub seen: [u64; 6],
+}
+
+/// One overrun of the realtime plant: a stall after which a tick started a period or more late.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct OverrunEvent {
+    /// The first tick run after the stall.
+    pub tick: u64,
+    /// How late that tick started [ms].
+    pub late_ms: f64,
+    /// Ticks skipped (integrated with the command held) by the `skip` policy.
+    pub skipped_ticks: u64,
+    /// Deadline misses in the 10 ticks from `tick` on: those the stall caused.
+    pub misses_after: u64,
+}
+
+/// Overruns listed in a summary at most.
+const MAX_OVERRUN_EVENTS: usize = 1000;
+/// Ticks after an overrun whose misses are put down to it.
+const OVERRUN_SHADOW_TICKS: u64 = 10;
+
+impl Observed {
+    fn add_timing(&mut self, t: &Timing) {
+        self.latencies_ns.push(t.loop_latency_ns);
+        self.misses = self.misses.max(t.deadline_misses);
+        self.overruns = self.overruns.max(t.overruns);
+        self.skipped_ticks += t.skipped_ticks;
+        if t.overrun_ns > 0 && self.overrun_events.len() < MAX_OVERRUN_EVENTS {
+            self.overrun_events.push(OverrunEvent {
+                tick: t.tick,
+                late_ms: t.overrun_ns as f64 * 1e-6,
+                skipped_ticks: t.skipped_ticks,
+                misses_after: 0,
+            });
+        }
+        if t.deadline_missed != 0 {
+            if let Some(last) = self.overrun_events.last_mut() {
+                if t.tick < last.tick + OVERRUN_SHADOW_TICKS {
+                    last.misses_after += 1;
+                }
+            }
+        }
+    }
 }
 
 /// Samples of ticks whose command has not arrived yet.
@@ -57,9 +102,8 @@ impl Pending {
             seen[5] += 1;
         }
         while let Some(s) = timings.receive()? {
-            seen[4] += 1;
-            observed.latencies_ns.push(s.loop_latency_ns);
-            observed.misses = observed.misses.max(s.deadline_misses);
+            observed.seen[4] += 1;
+            observed.add_timing(s.payload());
         }
         Ok(())
     }
@@ -134,6 +178,9 @@ pub(crate) fn observe(
         final_truth: None,
         latencies_ns: Vec::new(),
         misses: 0,
+        overruns: 0,
+        skipped_ticks: 0,
+        overrun_events: Vec::new(),
         span: None,
         seen: [0; 6],
     };

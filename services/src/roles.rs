@@ -5,7 +5,7 @@ use slipstream_controller::{ControllerEvent, SlipController};
 use slipstream_ipc::process::TERMINATED_EXIT_CODE;
 use slipstream_ipc::{self as ipc, Pub, Stack, Waiter, Wake};
 use slipstream_plant::{Plant, PlantStatus};
-use slipstream_run::{Mode, RunSpec};
+use slipstream_run::{Mode, Overrun, RunSpec};
 use slipstream_schemas::{
     Command, Estimate, Log, LogLevel, Measurement, Role, Timing, Truth, TICK_NS,
 };
@@ -24,6 +24,9 @@ pub struct ServiceArgs {
     pub namespace: String,
     #[arg(long, value_enum, default_value = "lockstep")]
     pub mode: Mode,
+    /// What the realtime plant does after a stall.
+    #[arg(long, value_enum, default_value = "skip")]
+    pub overrun: Overrun,
     /// Processes that read every channel (the launcher's observer, the recorder).
     #[arg(long, default_value_t = 1)]
     pub observers: usize,
@@ -222,13 +225,15 @@ pub fn plant(args: &ServiceArgs) -> Result<()> {
     if realtime {
         realtime_scheduling("plant");
     }
-    let epoch = Instant::now();
+    let mut clock = TickClock::new(Instant::now());
     let mut torque_nm = 0.0;
     let mut misses = 0u64;
+    // The overrun this tick follows: how late it started, and the ticks skipped before it.
+    let mut after_overrun = (Duration::ZERO, 0u64);
     loop {
         let tick = plant.observe();
         let k = tick.truth.tick;
-        let tick_start = epoch + Duration::from_nanos(k * TICK_NS);
+        let tick_start = clock.start_of(k);
         ports.publish_tick(&tick, realtime)?;
         let sent = Instant::now();
         let command = ports.await_command(k, &wake_me, &stack, args.mode, tick_start + DEADLINE)?;
@@ -250,7 +255,11 @@ pub fn plant(args: &ServiceArgs) -> Result<()> {
             deadline_misses: misses,
             deadline_missed: u32::from(command.is_none()),
             realtime: u32::from(realtime),
+            overruns: clock.overruns,
+            overrun_ns: after_overrun.0.as_nanos() as u64,
+            skipped_ticks: after_overrun.1,
         };
+        after_overrun = (Duration::ZERO, 0);
         ports
             .timings
             .send_copy(timing)
@@ -260,19 +269,84 @@ pub fn plant(args: &ServiceArgs) -> Result<()> {
             .notify()
             .context("waking the observer")?;
 
-        let status = plant.advance(torque_nm);
+        let mut status = plant.advance(torque_nm);
+        if realtime && status == PlantStatus::Running {
+            if let Some(late) = clock.wait_for(k + 1) {
+                let skipped = match args.overrun {
+                    Overrun::Skip => late.as_nanos() as u64 / TICK_NS,
+                    Overrun::Stretch => 0,
+                };
+                // The skipped ticks' time passed with the command held: integrate it.
+                for _ in 0..skipped {
+                    status = plant.advance(torque_nm);
+                    if status != PlantStatus::Running {
+                        break;
+                    }
+                }
+                clock.overran(k + 1 + skipped, args.overrun);
+                after_overrun = (late, skipped);
+                let text = format_args!(
+                    "tick {}: started {:.1} ms late (overrun {}); {}",
+                    k + 1,
+                    late.as_secs_f64() * 1e3,
+                    clock.overruns,
+                    match args.overrun {
+                        Overrun::Skip => "skipped the ticks whose time had passed",
+                        Overrun::Stretch => "tick clock restarted",
+                    }
+                );
+                log(&ports.logs, k + 1, LogLevel::Warn, Role::Plant, text);
+            }
+        }
         if status != PlantStatus::Running {
             return ports.publish_end(&mut plant, status);
         }
-        if realtime {
-            let next = epoch + Duration::from_nanos((k + 1) * TICK_NS);
-            let now = Instant::now();
-            if next > now {
-                std::thread::sleep(next - now);
-            }
-        }
         if k % 256 == 0 && stack.termination_requested() {
             return Err(Terminated.into());
+        }
+    }
+}
+
+/// The realtime plant's tick clock: tick k starts at `anchor + (k − anchor_tick) · 1 ms`.
+struct TickClock {
+    anchor: Instant,
+    anchor_tick: u64,
+    overruns: u64,
+}
+
+impl TickClock {
+    fn new(start: Instant) -> Self {
+        Self {
+            anchor: start,
+            anchor_tick: 0,
+            overruns: 0,
+        }
+    }
+
+    fn start_of(&self, k: u64) -> Instant {
+        self.anchor + Duration::from_nanos(k.saturating_sub(self.anchor_tick) * TICK_NS)
+    }
+
+    /// Sleeps until tick k's start; returns how late it is instead when that is a whole period
+    /// or more (an overrun, which the caller resolves with [`TickClock::overran`]).
+    fn wait_for(&mut self, k: u64) -> Option<Duration> {
+        let start = self.start_of(k);
+        let now = Instant::now();
+        if start > now {
+            std::thread::sleep(start - now);
+            return None;
+        }
+        let late = now - start;
+        (late.as_nanos() as u64 >= TICK_NS).then_some(late)
+    }
+
+    /// After an overrun, tick `next` is the one to run now: with `skip` it already is on the
+    /// clock (less than a period late); with `stretch` the clock restarts from it.
+    fn overran(&mut self, next: u64, policy: Overrun) {
+        self.overruns += 1;
+        if policy == Overrun::Stretch {
+            self.anchor = Instant::now();
+            self.anchor_tick = next;
         }
     }
 }
@@ -402,6 +476,7 @@ pub fn controller(args: &ServiceArgs) -> Result<()> {
     }
     let mut latest: Option<Estimate> = None;
     let mut pending: VecDeque<(Measurement, Instant)> = VecDeque::new();
+    let mut previous_tick = 0u64;
     loop {
         while let Some(e) = estimates.receive().context("receiving estimates")? {
             latest = Some(*e.payload());
@@ -418,7 +493,9 @@ pub fn controller(args: &ServiceArgs) -> Result<()> {
                 }
                 // Wait for estimate k only while the estimator keeps up: once it has missed a
                 // tick, waiting again would only push the command towards the plant's deadline.
-                let keeping_up = latest.is_none_or(|e| e.tick + 1 >= m.tick);
+                // (The plant may skip ticks after an overrun: compare with the measurement
+                // before this one, not with k − 1.)
+                let keeping_up = latest.is_none_or(|e| e.tick >= previous_tick);
                 let give_up = arrived + ESTIMATE_BUDGET;
                 if keeping_up && Instant::now() < give_up {
                     wait_until = Some(give_up);
@@ -426,6 +503,7 @@ pub fn controller(args: &ServiceArgs) -> Result<()> {
                 }
             }
             pending.pop_front();
+            previous_tick = m.tick;
             let output = controller.step(&m, latest.as_ref());
             commands
                 .send_copy(output.command)
