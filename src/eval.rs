@@ -256,8 +256,8 @@ fn one_run(
     let mcap = recordings.join(format!("{stem}-{}.mcap", variant.name()));
     let options = LaunchOptions {
         mode: Mode::Lockstep,
-        sink: None,
         record: Some(mcap.clone()),
+        ..LaunchOptions::default()
     };
     let summary = slipstream_services::launch(&spec, options)?;
     let run = summary.run;
@@ -399,6 +399,31 @@ fn figures(report: &Report, out: &Path, plots: &Path) -> Vec<(String, String)> {
             &series(|r| r.stop_distance_m),
         );
         add("Stopping distance".to_owned(), path, result);
+        // The same as excess over gt: snow's 1,700 m no longer hides 10 % on dry.
+        let excess: Vec<(&str, Vec<f64>)> = report
+            .estimators
+            .iter()
+            .filter(|v| v.as_str() != "gt")
+            .map(|v| {
+                let values = groups
+                    .iter()
+                    .map(|s| match (report.run(s, v), report.run(s, "gt")) {
+                        (Some(r), Some(gt)) => 100.0 * (r.stop_distance_m / gt.stop_distance_m - 1.0),
+                        _ => f64::NAN,
+                    })
+                    .collect();
+                (v.as_str(), values)
+            })
+            .collect();
+        let path = plots.join("stop-distance-vs-gt.svg");
+        let result = plot::grouped_bars(
+            &path,
+            "Stopping distance beyond gt's, per scenario and estimator",
+            "distance / gt − 1 [%]",
+            &groups,
+            &excess,
+        );
+        add("Stopping distance against gt".to_owned(), path, result);
     }
     let path = plots.join("rmse.svg");
     let result = plot::grouped_bars(
@@ -449,8 +474,46 @@ fn figures(report: &Report, out: &Path, plots: &Path) -> Vec<(String, String)> {
             &lines,
         );
         add(format!("Time response, {scenario}"), path, result);
+
+        // The pairs each variant was fed (the learned ones' delay line takes one every 5 ms),
+        // over the scenario's true curves: why a variant found the peak or did not.
+        let pairs: Vec<plot::Pairs<'_>> = recordings
+            .iter()
+            .map(|(name, rec)| plot::Pairs::of_estimates(name, &rec.estimates, 5))
+            .collect();
+        let path = plots.join(format!("{stem}-windows.svg"));
+        let result = plot::windows(
+            &path,
+            &format!("{scenario} ({} loop): the (λ̂, μ̂) pairs each estimator was fed, over the true curves", report.loop_mode),
+            &true_curves(scenario),
+            &pairs,
+        );
+        add(format!("Pairs fed, {scenario}"), path, result);
     }
     figures
+}
+
+/// The friction curves of a scenario's surfaces on λ ∈ [0, 0.6], labelled, each once.
+fn true_curves(scenario: &str) -> Vec<(String, Vec<(f64, f64)>)> {
+    let Ok(scenario) = slipstream_scenarios::load(scenario) else {
+        return Vec::new();
+    };
+    let mut curves: Vec<(String, Vec<(f64, f64)>)> = Vec::new();
+    let mut seen = Vec::new();
+    for segment in scenario.runway.segments() {
+        if seen.contains(&segment.friction) {
+            continue;
+        }
+        seen.push(segment.friction);
+        let points = (0..=120)
+            .map(|i| {
+                let slip = i as f64 * 0.005;
+                (slip, segment.friction.mu(slip))
+            })
+            .collect();
+        curves.push((segment.surface.name().to_owned(), points));
+    }
+    curves
 }
 
 fn markdown(report: &Report, figures: &[(String, String)]) -> String {

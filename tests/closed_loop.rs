@@ -205,3 +205,36 @@ fn rls_cd_stops_within_two_percent_of_gt_where_rls_does_not() {
         .stop_distance_m;
     assert!(cd < 0.6 * rls, "sds: rls-cd {cd} m, rls {rls} m");
 }
+
+#[test]
+fn learned_warm_up_offers_no_estimate_and_the_controller_holds_its_fallback() {
+    for variant in [VariantCode::MlpS, VariantCode::Kal, VariantCode::MlpCl] {
+        let mut config = config("d", variant);
+        let warm_up = 200;
+        config.estimator.learned.warm_up_ticks = warm_up;
+        let fallback = config.controller_config().fallback_slip;
+        let (_, records) = trace(&config);
+        // The delay line takes its first pair on the first tick with a usable pair that is
+        // a multiple of its period.
+        let first = records
+            .iter()
+            .find(|r| r.estimate.slip.is_finite() && r.estimate.tick % 5 == 0)
+            .unwrap()
+            .estimate
+            .tick;
+        let end = first + warm_up;
+        for r in records.iter().filter(|r| r.estimate.tick < end) {
+            assert_eq!(r.estimate.valid, 0, "{variant}: tick {}", r.estimate.tick);
+            assert_eq!(
+                (r.command.set_point, r.command.fallback),
+                (fallback, 1),
+                "{variant}: tick {}",
+                r.estimate.tick
+            );
+        }
+        let after = records.iter().find(|r| r.estimate.tick == end).unwrap();
+        assert_eq!(after.estimate.valid, 1, "{variant}: {:?}", after.estimate);
+        assert_eq!(after.command.fallback, 0);
+        assert_eq!(after.command.set_point, after.estimate.optimal_slip);
+    }
+}

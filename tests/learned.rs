@@ -170,3 +170,60 @@ fn learned_variants_run_closed_loop_deterministically() {
         }
     }
 }
+
+/// A fresh training of the shipped configuration (the card's) gives the shipped file byte for
+/// byte. Only `mlp-s` runs by default: it takes about 2.5 minutes on 2 cores.
+fn fresh_training_equals_the_shipped(name: &str, dropout: f64, shipped: &[u8]) {
+    let card = card();
+    let seed = card["seed"].as_u64().unwrap();
+    let dataset = DatasetConfig {
+        seed,
+        ..DatasetConfig::default()
+    }
+    .generate();
+    let config = slipstream_train::TrainConfig {
+        epochs: card["epochs"].as_u64().unwrap() as usize,
+        ..slipstream_train::TrainConfig::paper(dropout, seed)
+    };
+    let fresh = slipstream_train::train(&dataset, &config, |_| {}).unwrap();
+    assert_eq!(fresh.best_epoch, card_best_epoch(&card, name), "{name}: best epoch");
+    // Compared as a flag, not printed: the files are 350 kB.
+    assert!(
+        fresh.safetensors == shipped,
+        "{name}: a fresh training differs from models/{name}.safetensors"
+    );
+}
+
+fn card_best_epoch(card: &serde_json::Value, name: &str) -> usize {
+    let i = usize::from(name != "mlp-s");
+    card["best_epochs"][i].as_u64().unwrap() as usize
+}
+
+#[test]
+fn a_fresh_training_reproduces_the_shipped_mlp_s() {
+    fresh_training_equals_the_shipped("mlp-s", 0.0, learned::SHIPPED_MLP_S);
+}
+
+#[test]
+#[ignore = "about 3 minutes on 2 cores; `cargo test --release --features slipstream/train --test learned -- --ignored`"]
+fn a_fresh_training_reproduces_the_shipped_mlp_d() {
+    fresh_training_equals_the_shipped("mlp-d", 0.075, learned::SHIPPED_MLP_D);
+}
+
+#[test]
+#[ignore = "about 25 minutes on 2 cores; `cargo test --release --features slipstream/train --test learned -- --ignored`"]
+fn a_fresh_closed_loop_training_reproduces_the_shipped_mlp_cl() {
+    let out = std::env::temp_dir().join(format!("slipstream-mlp-cl-{}", std::process::id()));
+    let status = std::process::Command::new(env!("CARGO_BIN_EXE_slipstream"))
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .args(["train", "--closed-loop", "--out"])
+        .arg(&out)
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let fresh = std::fs::read(out.join("mlp-cl.safetensors")).unwrap();
+    assert!(
+        fresh == learned::SHIPPED_MLP_CL,
+        "a fresh `slipstream train --closed-loop` differs from models/mlp-cl.safetensors"
+    );
+}

@@ -251,19 +251,22 @@ pub fn grouped_bars(
 ) -> Result<()> {
     let root = SVGBackend::new(path, (1300, 560)).into_drawing_area();
     root.fill(&WHITE).map_err(plot_error)?;
-    let y_max = series
-        .iter()
-        .flat_map(|(_, v)| v.iter())
-        .filter(|v| v.is_finite())
-        .fold(1e-9f64, |a, b| a.max(*b))
-        * 1.12;
+    let finite = || {
+        series
+            .iter()
+            .flat_map(|(_, v)| v.iter())
+            .filter(|v| v.is_finite())
+    };
+    let y_max = finite().fold(1e-9f64, |a, b| a.max(*b)) * 1.12;
+    // Bars below zero (a ratio's shortfall) get room too.
+    let y_min = finite().fold(0.0f64, |a, b| a.min(*b)) * 1.12;
     let n = series.len().max(1);
     let mut chart = ChartBuilder::on(&root)
         .caption(title, ("sans-serif", 22))
         .margin(12)
         .x_label_area_size(36)
         .y_label_area_size(64)
-        .build_cartesian_2d(0.0..groups.len() as f64, 0.0..y_max)
+        .build_cartesian_2d(0.0..groups.len() as f64, y_min..y_max)
         .map_err(plot_error)?;
     let labels = groups.to_vec();
     chart
@@ -301,6 +304,88 @@ pub fn grouped_bars(
             .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 14, y + 5)], c.filled()));
     }
     legend(&mut chart, SeriesLabelPosition::UpperLeft)?;
+    root.present().map_err(plot_error)?;
+    Ok(())
+}
+
+/// What one estimator was fed: its (λ̂, μ̂) pairs.
+#[derive(Debug, Clone)]
+pub struct Pairs<'a> {
+    pub name: &'a str,
+    pub points: Vec<(f64, f64)>,
+}
+
+impl<'a> Pairs<'a> {
+    /// The pairs of the estimates a learned estimator's delay line takes (every `every` ticks),
+    /// or all of them with `every` = 1.
+    pub fn of_estimates(name: &'a str, estimates: &[Estimate], every: u64) -> Self {
+        Self {
+            name,
+            points: estimates
+                .iter()
+                .filter(|e| e.tick % every.max(1) == 0)
+                .filter(|e| e.slip.is_finite() && e.friction.is_finite())
+                .map(|e| (e.slip, e.friction))
+                .collect(),
+        }
+    }
+}
+
+/// The (λ̂, μ̂) pairs each estimator was fed, one panel per estimator, over the true friction
+/// curves (label, points) of the run's surfaces: where on the curve its windows lay.
+pub fn windows(
+    path: &Path,
+    title: &str,
+    curves: &[(String, Vec<(f64, f64)>)],
+    pairs: &[Pairs<'_>],
+) -> Result<()> {
+    let columns = pairs.len().clamp(1, 4);
+    let rows = pairs.len().div_ceil(columns).max(1);
+    let root = SVGBackend::new(path, (340 * columns as u32, 40 + 300 * rows as u32))
+        .into_drawing_area();
+    root.fill(&WHITE).map_err(plot_error)?;
+    let root = root
+        .titled(title, ("sans-serif", 22))
+        .map_err(plot_error)?;
+    let mu_max = curves
+        .iter()
+        .flat_map(|(_, c)| c.iter().map(|p| p.1))
+        .fold(0.2f64, f64::max)
+        * 1.25;
+    for (i, (panel, p)) in root.split_evenly((rows, columns)).iter().zip(pairs).enumerate() {
+        let mut chart = ChartBuilder::on(panel)
+            .caption(p.name, ("sans-serif", 16))
+            .margin(8)
+            .x_label_area_size(30)
+            .y_label_area_size(40)
+            .build_cartesian_2d(0.0..0.6f64, -0.1..mu_max)
+            .map_err(plot_error)?;
+        chart
+            .configure_mesh()
+            .light_line_style(WHITE)
+            .x_desc("λ̂")
+            .y_desc("μ̂")
+            .draw()
+            .map_err(plot_error)?;
+        let step = p.points.len().div_ceil(MAX_POINTS).max(1);
+        let c = colour(i);
+        chart
+            .draw_series(
+                p.points
+                    .iter()
+                    .step_by(step)
+                    .filter(|(x, y)| (0.0..0.6).contains(x) && (-0.1..mu_max).contains(y))
+                    .map(|&xy| Circle::new(xy, 1, c.mix(0.5).filled())),
+            )
+            .map_err(plot_error)?;
+        for (label, curve) in curves {
+            chart
+                .draw_series(LineSeries::new(curve.iter().copied(), BLACK.stroke_width(1)))
+                .map_err(plot_error)?
+                .label(label.as_str())
+                .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], BLACK));
+        }
+    }
     root.present().map_err(plot_error)?;
     Ok(())
 }

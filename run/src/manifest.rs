@@ -7,7 +7,7 @@
 use crate::spec::{Mode, RunSpec};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
-use slipstream_estimator::learned::{ModelSource, NetworkKind, SHIPPED_MLP_D, SHIPPED_MLP_S};
+use slipstream_estimator::learned::{ModelSource, NetworkKind};
 use slipstream_sim::RunConfig;
 use std::collections::BTreeMap;
 
@@ -60,14 +60,11 @@ pub enum ManifestError {
 impl Manifest {
     /// The manifest of a run about to start.
     pub fn new(spec: &RunSpec, config: &RunConfig, mode: Mode, start_epoch_ns: u64) -> Self {
-        let models = [NetworkKind::Standard, NetworkKind::Dropout]
-            .into_iter()
-            .map(|kind| {
+        let models = NetworkKind::ALL
+            .iter()
+            .map(|&kind| {
                 let hash = match &config.estimator.learned.models {
-                    ModelSource::Shipped => sha256_hex(match kind {
-                        NetworkKind::Standard => SHIPPED_MLP_S,
-                        NetworkKind::Dropout => SHIPPED_MLP_D,
-                    }),
+                    ModelSource::Shipped => sha256_hex(kind.shipped()),
                     ModelSource::Dir(dir) => std::fs::read(dir.join(kind.file_name()))
                         .map_or_else(|e| format!("unreadable: {e}"), |b| sha256_hex(&b)),
                 };
@@ -167,6 +164,7 @@ impl Manifest {
 mod tests {
     use super::*;
     use slipstream_schemas::VariantCode;
+    use slipstream_estimator::learned::SHIPPED_MLP_D;
 
     #[test]
     fn sha256_of_a_known_text() {

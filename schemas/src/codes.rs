@@ -129,6 +129,8 @@ code_enum! {
         Kal = 6, "kal",
         /// `rls` that restarts its covariance when the runway stops fitting the curve.
         RlsCd = 7, "rls-cd",
+        /// MLP trained on the windows closed-loop runs feed it (on-policy, DAgger).
+        MlpCl = 8, "mlp-cl",
     }
 }
 
@@ -184,7 +186,7 @@ mod tests {
         let err = VariantCode::from_name("lstm").unwrap_err();
         assert_eq!(
             err.to_string(),
-            "unknown estimator variant `lstm`; valid: gt, fixed, rls, mlp-s, mlp-d, kal, rls-cd"
+            "unknown estimator variant `lstm`; valid: gt, fixed, rls, mlp-s, mlp-d, kal, rls-cd, mlp-cl"
         );
         assert!(SurfaceCode::from_code(99).is_err());
     }

@@ -241,8 +241,6 @@ impl SlipController {
         &self.config
     }
 
-    /// Tick k: measurement k and the newest estimate in, command k out.
-    #[inline]
     /// The set point for this tick: the estimate's, or the conservative fallback with why;
     /// and the tick of the estimate used (0 without one).
     fn set_point(

@@ -45,18 +45,30 @@ impl EstimatorConfig {
     pub fn for_variant(variant: VariantCode) -> Self {
         let filtered = matches!(
             variant,
-            VariantCode::Rls | VariantCode::RlsCd | VariantCode::MlpS | VariantCode::MlpD
+            VariantCode::Rls
+                | VariantCode::RlsCd
+                | VariantCode::MlpS
+                | VariantCode::MlpD
+                | VariantCode::MlpCl
         );
         let rls = RlsConfig {
             change_detection: (variant == VariantCode::RlsCd).then_some(ChangeDetection::DEFAULT),
             ..RlsConfig::default()
+        };
+        let learned = LearnedConfig {
+            warm_up_ticks: if variant == VariantCode::MlpCl {
+                0
+            } else {
+                LearnedConfig::default().warm_up_ticks
+            },
+            ..LearnedConfig::default()
         };
         Self {
             variant,
             inverse_model: InverseModelConfig::default(),
             fixed_slip: Self::DEFAULT_FIXED_SLIP,
             rls,
-            learned: LearnedConfig::default(),
+            learned,
             output_filter_tau_s: filtered.then_some(Self::OUTPUT_FILTER_TAU_S),
         }
     }
@@ -100,7 +112,9 @@ impl EstimatorConfig {
                 slip: self.fixed_slip,
             }),
             VariantCode::Rls | VariantCode::RlsCd => Box::new(Rls::new(self.rls)),
-            VariantCode::MlpS | VariantCode::MlpD | VariantCode::Kal => Box::new(self.learned()?),
+            VariantCode::MlpS | VariantCode::MlpD | VariantCode::Kal | VariantCode::MlpCl => {
+                Box::new(self.learned()?)
+            }
         };
         Ok(Estimator::new(
             vehicle,

@@ -63,6 +63,13 @@ impl Windows {
         self.targets.is_empty()
     }
 
+    /// Moves the windows of `other` to the end of these.
+    pub fn append(&mut self, mut other: Windows) {
+        self.inputs.append(&mut other.inputs);
+        self.targets.append(&mut other.targets);
+        self.curve.append(&mut other.curve);
+    }
+
     /// Input of window `i`.
     pub fn input(&self, i: usize) -> &[f32] {
         let width = self.inputs.len() / self.targets.len().max(1);

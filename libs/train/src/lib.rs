@@ -4,10 +4,11 @@
 //! Only the `slipstream train` command links this crate; the estimator loads the weights it
 //! writes with its own kernel and never links the ML framework.
 
+pub mod closed_loop;
 pub mod dataset;
 mod report;
 mod trainer;
 
 pub use dataset::{Dataset, DatasetConfig, Split, Windows};
 pub use report::{evaluate, Card, LearningRow};
-pub use trainer::{framework_forward, train, EpochReport, TrainConfig, TrainError, Trained};
+pub use trainer::{framework_forward, train, train_on, EpochReport, TrainConfig, TrainError, Trained};

@@ -180,8 +180,25 @@ fn rmse(net: &Net, windows: &Windows, device: &Device) -> candle_core::Result<f6
 pub fn train(
     dataset: &Dataset,
     config: &TrainConfig,
+    progress: impl FnMut(&EpochReport),
+) -> Result<Trained, TrainError> {
+    train_on(&dataset.train, &dataset.validation, config, progress)
+}
+
+/// Trains one network on `train`, keeping the epoch with the lowest RMSE on `validation`.
+pub fn train_on(
+    train: &Windows,
+    validation: &Windows,
+    config: &TrainConfig,
     mut progress: impl FnMut(&EpochReport),
 ) -> Result<Trained, TrainError> {
+    if train.is_empty() || validation.is_empty() {
+        return Err(TrainError::Config(format!(
+            "no windows to learn from ({} for training, {} for validation)",
+            train.len(),
+            validation.len()
+        )));
+    }
     if config.epochs == 0 || config.batch_size == 0 {
         return Err(TrainError::Config(format!(
             "epochs ({}) and batch size ({}) must be positive",
@@ -207,7 +224,6 @@ pub fn train(
     };
     let mut optimiser = AdamW::new(net.vars.clone(), params)?;
 
-    let train = &dataset.train;
     let mut order: Vec<usize> = (0..train.len()).collect();
     let mut batch_x = Vec::with_capacity(config.batch_size * INPUT);
     let mut batch_t = Vec::with_capacity(config.batch_size);
@@ -247,7 +263,7 @@ pub fn train(
             loss_sum += f64::from(mse.to_scalar::<f32>()?);
             batches += 1;
         }
-        let validation_rmse = rmse(&net, &dataset.validation, &device)?;
+        let validation_rmse = rmse(&net, validation, &device)?;
         if validation_rmse < best.0 {
             best = (validation_rmse, epoch, net.snapshot()?);
         }

@@ -108,6 +108,7 @@ impl McDropout {
 
     /// S stochastic passes on `x`.
     pub fn run(&mut self, net: &Mlp, x: &[f32]) -> McEstimate {
+        let _flush = super::FlushToZero::new();
         net.hidden1(x, &mut self.h1);
         net.layer2(&self.h1, 1.0 / self.keep, &mut self.base);
         #[cfg(target_arch = "x86_64")]

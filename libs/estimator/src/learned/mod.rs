@@ -5,17 +5,19 @@
 //! newest pairs and the estimate is refreshed; between samples the latest estimate stands.
 
 mod delay_line;
+mod denormals;
 mod dropout;
 mod kalman;
 mod model;
 mod network;
 
 pub use delay_line::DelayLine;
+pub use denormals::FlushToZero;
 pub use dropout::{dense_mc_dropout, GapSampler, McDropout, McEstimate};
 pub use kalman::{KalmanConfig, KalmanModel, SlipKalman};
 pub use model::{
-    flush_subnormals, load, load_file, parse, ModelError, ModelSource, NetworkKind, SHIPPED_MLP_D,
-    SHIPPED_MLP_S,
+    flush_subnormals, load, load_file, parse, ModelError, ModelSource, NetworkKind, SHIPPED_MLP_CL,
+    SHIPPED_MLP_D, SHIPPED_MLP_S,
 };
 pub use network::{Mlp, HIDDEN, INPUT};
 
@@ -47,6 +49,17 @@ pub struct LearnedConfig {
     pub seed: u64,
     /// Add the τ⁻¹ model-precision term to the MC variance (off, as the authors).
     pub tau_inverse: Option<f64>,
+    /// Warm-up: no estimate is offered (it is marked invalid, and the controller holds its
+    /// conservative fallback set point) until this many ticks after the first usable pair.
+    /// The pairs of that time still enter the window. At touchdown μ̂ is off by 0.05–0.27
+    /// for the first 150 ms while the wheel spins down under the brake, and settles within
+    /// 0.01 after about 200 ms (`slip_hat`, `friction_hat` of a `sim --trace` on `d`). 0 offers
+    /// an estimate from the first pair, as the authors; the default, 200, shortens `mlp-s`'s
+    /// stop on the suite by up to 10 % (`d` 1.133 → 1.053 × gt, `dws` 1.223 → 1.099) and
+    /// `kal`'s by up to 3.5 % (`dws` 1.131 → 1.094), and lengthens none by more than 0.4 %.
+    /// `mlp-cl` has none: it learned the touchdown windows where it drives them (with 200 it
+    /// stops up to 1.9 % longer).
+    pub warm_up_ticks: u64,
     pub kalman: KalmanConfig,
     /// Where the weights come from.
     pub models: ModelSource,
@@ -61,6 +74,7 @@ impl Default for LearnedConfig {
             passes: 100,
             seed: 1,
             tau_inverse: None,
+            warm_up_ticks: 200,
             kalman: KalmanConfig::default(),
             models: ModelSource::Shipped,
         }
@@ -98,6 +112,8 @@ pub struct Learned {
     pairs: Vec<(f32, f32)>,
     head: Head,
     last: RawEstimate,
+    /// Tick of the first usable pair since the start or the last reset.
+    first_pair_tick: Option<u64>,
     /// `kal`'s MC-dropout answer before the Kalman filter: what `mlp-d` with the same settings
     /// gives, so a replay asked for both runs the passes once.
     last_dropout: RawEstimate,
@@ -107,7 +123,7 @@ impl Learned {
     /// Builds `mlp-s`, `mlp-d` or `kal`; the network must take `2 × taps` inputs.
     pub fn new(variant: VariantCode, net: Mlp, config: LearnedConfig) -> Result<Self, ModelError> {
         let head = match variant {
-            VariantCode::MlpS => Head::Standard,
+            VariantCode::MlpS | VariantCode::MlpCl => Head::Standard,
             VariantCode::MlpD => Head::Dropout(McDropout::new(&net, config.passes, config.seed)?),
             VariantCode::Kal => Head::DropoutKalman(
                 McDropout::new(&net, config.passes, config.seed)?,
@@ -130,6 +146,7 @@ impl Learned {
             net,
             head,
             last: RawEstimate::INVALID,
+            first_pair_tick: None,
             last_dropout: RawEstimate::INVALID,
         })
     }
@@ -196,7 +213,10 @@ impl OptimalSlipEstimator for Learned {
                 .delay
                 .offer(input.tick, input.slip as f32, input.friction as f32)
         {
-            self.last = self.evaluate();
+            let first = *self.first_pair_tick.get_or_insert(input.tick);
+            if input.tick.saturating_sub(first) >= self.config.warm_up_ticks {
+                self.last = self.evaluate();
+            }
         }
         self.last
     }
@@ -204,6 +224,7 @@ impl OptimalSlipEstimator for Learned {
     fn reset(&mut self) {
         self.delay.reset();
         self.last = RawEstimate::INVALID;
+        self.first_pair_tick = None;
         self.last_dropout = RawEstimate::INVALID;
         match &mut self.head {
             Head::Standard => {}
@@ -225,6 +246,7 @@ mod tests {
         net.b3 = 0.5; // keep the output inside the clipping range
         let config = LearnedConfig {
             window_order: order,
+            warm_up_ticks: 0,
             ..LearnedConfig::default()
         };
         let mut estimator = Learned::new(VariantCode::MlpS, net, config).unwrap();
@@ -264,7 +286,11 @@ mod tests {
     #[test]
     fn the_estimate_holds_between_delay_line_samples() {
         let (net, _) = dropout::tests::random_net(4);
-        let mut estimator = Learned::new(VariantCode::MlpD, net, LearnedConfig::default()).unwrap();
+        let config = LearnedConfig {
+            warm_up_ticks: 0,
+            ..LearnedConfig::default()
+        };
+        let mut estimator = Learned::new(VariantCode::MlpD, net, config).unwrap();
         let input = |tick| EstimatorInput {
             tick,
             t_ns: 0,

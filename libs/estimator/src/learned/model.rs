@@ -9,6 +9,8 @@ use std::path::{Path, PathBuf};
 pub static SHIPPED_MLP_S: &[u8] = include_bytes!("../../../../models/mlp-s.safetensors");
 /// The shipped `models/mlp-d.safetensors`, built into the binary.
 pub static SHIPPED_MLP_D: &[u8] = include_bytes!("../../../../models/mlp-d.safetensors");
+/// The shipped `models/mlp-cl.safetensors`, built into the binary.
+pub static SHIPPED_MLP_CL: &[u8] = include_bytes!("../../../../models/mlp-cl.safetensors");
 
 /// Which trained network a variant needs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -17,6 +19,8 @@ pub enum NetworkKind {
     Standard,
     /// Trained with dropout: `mlp-d` and `kal`.
     Dropout,
+    /// Trained on closed-loop windows: `mlp-cl`.
+    ClosedLoop,
 }
 
 impl NetworkKind {
@@ -24,7 +28,19 @@ impl NetworkKind {
         match variant {
             VariantCode::MlpS => Some(Self::Standard),
             VariantCode::MlpD | VariantCode::Kal => Some(Self::Dropout),
+            VariantCode::MlpCl => Some(Self::ClosedLoop),
             _ => None,
+        }
+    }
+
+    pub const ALL: &'static [Self] = &[Self::Standard, Self::Dropout, Self::ClosedLoop];
+
+    /// The shipped weights, built into the binary.
+    pub fn shipped(self) -> &'static [u8] {
+        match self {
+            Self::Standard => SHIPPED_MLP_S,
+            Self::Dropout => SHIPPED_MLP_D,
+            Self::ClosedLoop => SHIPPED_MLP_CL,
         }
     }
 
@@ -33,6 +49,7 @@ impl NetworkKind {
         match self {
             Self::Standard => "mlp-s.safetensors",
             Self::Dropout => "mlp-d.safetensors",
+            Self::ClosedLoop => "mlp-cl.safetensors",
         }
     }
 }
@@ -93,13 +110,10 @@ const TENSORS: [(&str, [usize; 2]); 6] = [
 /// Loads the network a variant needs.
 pub fn load(kind: NetworkKind, source: &ModelSource) -> Result<Mlp, ModelError> {
     match source {
-        ModelSource::Shipped => {
-            let bytes = match kind {
-                NetworkKind::Standard => SHIPPED_MLP_S,
-                NetworkKind::Dropout => SHIPPED_MLP_D,
-            };
-            parse(&format!("models/{} (built in)", kind.file_name()), bytes)
-        }
+        ModelSource::Shipped => parse(
+            &format!("models/{} (built in)", kind.file_name()),
+            kind.shipped(),
+        ),
         ModelSource::Dir(dir) => load_file(&dir.join(kind.file_name())),
     }
 }
@@ -213,8 +227,8 @@ mod subnormal_tests {
 
     #[test]
     fn no_shipped_weight_is_subnormal() {
-        for (name, bytes) in [("mlp-s", SHIPPED_MLP_S), ("mlp-d", SHIPPED_MLP_D)] {
-            let values = raw_values(bytes);
+        for &kind in NetworkKind::ALL {
+            let (name, values) = (kind.file_name(), raw_values(kind.shipped()));
             assert!(values.len() > 80_000, "{name}: {} values", values.len());
             let subnormal = values.iter().filter(|v| v.is_subnormal()).count();
             assert_eq!(subnormal, 0, "{name}: {subnormal} subnormal weights");
@@ -273,5 +287,34 @@ mod subnormal_tests {
         flush_subnormals(&mut values);
         assert_eq!(values, [0.0, -0.0, 1.0, f32::MIN_POSITIVE]);
         assert!(values[1].is_sign_negative());
+    }
+
+    /// A pass whose first layer makes subnormal activations (subnormal weights times ones),
+    /// which a huge second layer would turn into a visible output: the kernel must read them
+    /// as zero, as on the flushed network.
+    #[test]
+    #[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
+    fn subnormals_made_inside_a_pass_are_zero() {
+        let tiny = f32::from_bits(1 << 10);
+        assert!(tiny.is_subnormal());
+        let build = |w1: f32| {
+            Mlp::from_parts(
+                vec![w1; HIDDEN * INPUT],
+                vec![0.0; HIDDEN],
+                vec![1e30; HIDDEN * HIDDEN],
+                vec![0.0; HIDDEN],
+                vec![1.0; HIDDEN],
+                0.0,
+                0.0,
+            )
+        };
+        let (mut dirty, mut clean) = (build(tiny), build(0.0));
+        let x = vec![1.0f32; INPUT];
+        assert_eq!(clean.forward(&x), 0.0);
+        assert_eq!(dirty.forward(&x), 0.0, "subnormal activations must count as zero");
+        // The same layer without the mode keeps a (subnormal) activation.
+        let mut h1 = vec![0.0; HIDDEN];
+        dirty.hidden1(&x, &mut h1);
+        assert!(h1[0] > 0.0, "the arithmetic underneath keeps subnormals: {}", h1[0]);
     }
 }

@@ -93,9 +93,10 @@ impl Mlp {
         }
     }
 
-    /// The deterministic pass (no dropout), unclipped.
+    /// The deterministic pass (no dropout), unclipped, with subnormals read as zero.
     pub fn forward(&mut self, x: &[f32]) -> f32 {
         debug_assert_eq!(x.len(), INPUT);
+        let _flush = super::FlushToZero::new();
         let mut h1 = std::mem::take(&mut self.scratch_h1);
         let mut h2 = std::mem::take(&mut self.scratch_h2);
         self.hidden1(x, &mut h1);
