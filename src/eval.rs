@@ -23,8 +23,8 @@ pub struct EvalArgs {
     /// Scenarios, comma separated (default: the whole suite of `slipstream scenarios`).
     #[arg(long, value_delimiter = ',')]
     scenarios: Vec<String>,
-    /// Variants, comma separated (default: gt,fixed,rls,mlp-s,mlp-d,kal in closed loop,
-    /// rls,mlp-s,mlp-d,kal in open loop).
+    /// Variants, comma separated (default: gt,fixed,rls,rls-cd,mlp-s,mlp-d,kal,mlp-cl in
+    /// closed loop, rls,rls-cd,mlp-s,mlp-d,kal,mlp-cl in open loop).
     #[arg(long, value_enum, value_delimiter = ',')]
     estimators: Vec<VariantCode>,
     /// Where the recordings, report.json, report.md and plots/ go.
@@ -93,8 +93,8 @@ struct Comparison {
 fn default_variants(loop_mode: LoopMode) -> Vec<VariantCode> {
     use VariantCode::*;
     match loop_mode {
-        LoopMode::Closed => vec![Gt, Fixed, Rls, RlsCd, MlpS, MlpD, Kal],
-        LoopMode::Open => vec![Rls, RlsCd, MlpS, MlpD, Kal],
+        LoopMode::Closed => vec![Gt, Fixed, Rls, RlsCd, MlpS, MlpD, Kal, MlpCl],
+        LoopMode::Open => vec![Rls, RlsCd, MlpS, MlpD, Kal, MlpCl],
     }
 }
 
@@ -357,6 +357,22 @@ fn comparisons(rows: &[EvalRow], scenarios: &[String], loop_mode: LoopMode) -> V
         claim("kal stops within 5 % of gt", n, &|s| {
             let (k, g) = (row(rows, s, Kal.name())?, row(rows, s, Gt.name())?);
             Some(k.stop_distance_m <= 1.05 * g.stop_distance_m)
+        });
+        // The paper's conclusion, for the learned variant beyond the paper.
+        claim("mlp-cl stops shorter than rls and fixed", n, &|s| {
+            let d = row(rows, s, MlpCl.name())?.stop_distance_m;
+            Some(
+                d < row(rows, s, Rls.name())?.stop_distance_m
+                    && d < row(rows, s, Fixed.name())?.stop_distance_m,
+            )
+        });
+        claim("mlp-cl stops within 5 % of gt", n, &|s| {
+            let (m, g) = (row(rows, s, MlpCl.name())?, row(rows, s, Gt.name())?);
+            Some(m.stop_distance_m <= 1.05 * g.stop_distance_m)
+        });
+        claim("rls-cd (recommended) stops within 2 % of gt", n, &|s| {
+            let (r, g) = (row(rows, s, RlsCd.name())?, row(rows, s, Gt.name())?);
+            Some(r.stop_distance_m <= 1.02 * g.stop_distance_m)
         });
     }
     out

@@ -189,6 +189,20 @@ fn run_stack(args: RunArgs) -> Result<()> {
         "stack        {} mode, loop latency p50 {:.1} µs, p99 {:.1} µs, max {:.1} µs, {} deadline misses\n",
         summary.mode.name(), l.p50, l.p99, l.max, summary.deadline_misses
     );
+    if summary.deadline_misses > 0 {
+        let c = summary.miss_causes;
+        text += &format!(
+            "misses       {}: {} after overruns, {} compute (estimator + controller > {} µs), {} waited for a core (> {} µs), {} during host steal, {} unexplained\n",
+            c.total(),
+            c.after_overrun,
+            c.compute,
+            slipstream_services::COMPUTE_BUDGET_NS / 1000,
+            c.waited_for_core,
+            slipstream_services::WAIT_BUDGET_NS / 1000,
+            c.steal,
+            c.unexplained
+        );
+    }
     if summary.overruns > 0 {
         let longest = summary
             .overrun_events

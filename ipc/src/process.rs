@@ -6,6 +6,55 @@ use nix::sys::mman::{mlockall, MlockAllFlags};
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::{getppid, Pid};
 
+/// How long the calling thread has waited for a core while ready to run, so far [ns]: the
+/// second field of `/proc/thread-self/schedstat`. It grows when the thread is preempted and
+/// when its wake-up finds every core busy. The file is opened once and re-read in place.
+pub struct RunDelay {
+    file: Option<std::fs::File>,
+    text: Vec<u8>,
+}
+
+impl RunDelay {
+    /// For the calling thread (only that thread should read it).
+    pub fn of_this_thread() -> Self {
+        Self {
+            file: std::fs::File::open("/proc/thread-self/schedstat").ok(),
+            text: Vec::with_capacity(64),
+        }
+    }
+
+    /// 0 where the kernel does not report it.
+    pub fn read(&mut self) -> u64 {
+        use std::io::{Read, Seek};
+        let Some(file) = &mut self.file else {
+            return 0;
+        };
+        self.text.clear();
+        if file.rewind().is_err() || file.read_to_end(&mut self.text).is_err() {
+            return 0;
+        }
+        std::str::from_utf8(&self.text)
+            .ok()
+            .and_then(|t| t.split_whitespace().nth(1))
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(0)
+    }
+}
+
+/// The host's steal time so far [clock ticks of /proc/stat, usually 10 ms]: time this virtual
+/// machine was ready to run but its hypervisor ran something else. `None` where the kernel
+/// does not report it.
+pub fn steal_ticks() -> Option<u64> {
+    let stat = std::fs::read_to_string("/proc/stat").ok()?;
+    // cpu  user nice system idle iowait irq softirq steal …
+    stat.lines()
+        .next()?
+        .split_whitespace()
+        .nth(8)?
+        .parse()
+        .ok()
+}
+
 /// Environment variable in which the launcher tells a child its pid, for [`die_with_parent`].
 pub const PARENT_PID_VAR: &str = "SLIPSTREAM_LAUNCHER_PID";
 
@@ -68,4 +117,25 @@ pub fn terminate(pid: u32) {
 /// The name of a signal number, as the launcher reports a death (`SIGKILL`).
 pub fn signal_name(signal: i32) -> &'static str {
     Signal::try_from(signal).map_or("signal", Signal::as_str)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn run_delay_is_read_and_never_goes_back() {
+        let mut delay = RunDelay::of_this_thread();
+        let first = delay.read();
+        for _ in 0..200 {
+            std::thread::yield_now();
+        }
+        assert!(delay.read() >= first);
+        if std::path::Path::new("/proc/thread-self/schedstat").exists() {
+            assert!(delay.file.is_some());
+            // The test thread has run, so it has a schedstat line; a thread that never
+            // waited reads 0, which is a valid reading too.
+            assert!(!delay.text.is_empty());
+        }
+    }
 }

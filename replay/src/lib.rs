@@ -13,6 +13,7 @@ mod read;
 pub use read::{parse, read, ReadError, Recording};
 
 use anyhow::{anyhow, bail, Context, Result};
+use slipstream_controller::ControllerConfig;
 use slipstream_estimator::{Bank, EstimatorConfig, Rmse};
 use slipstream_run::{Manifest, RunSpec};
 use slipstream_schemas::{Estimate, Sample, VariantCode};
@@ -26,7 +27,8 @@ pub struct Series {
     pub variant: VariantCode,
     /// One estimate per recorded measurement.
     pub estimates: Vec<Estimate>,
-    /// RMSE of λ̂* against λ* over the ticks whose truth was recorded.
+    /// RMSE of λ̂* against λ* over the ticks whose truth was recorded (of the controller's
+    /// default fallback set point on ticks without a valid estimate).
     pub rmse: f64,
     /// Ticks the RMSE is over.
     pub ticks: u64,
@@ -96,8 +98,15 @@ pub fn replay(
         bank.step(m, *truth, &mut out);
         for ((s, e), r) in series.iter_mut().zip(&out).zip(&mut rmse) {
             s.estimates.push(*e);
+            // Where the variant offers no estimate (a learned variant's warm-up) a controller
+            // runs on its fallback set point, as the closed-loop summary counts it.
             if truth.is_finite() {
-                r.add(e.optimal_slip, *truth);
+                let offered = if e.valid != 0 && e.optimal_slip.is_finite() {
+                    e.optimal_slip
+                } else {
+                    ControllerConfig::DEFAULT_FALLBACK_SLIP
+                };
+                r.add(offered, *truth);
             }
         }
         if (k + 1) % REPORT_EVERY == 0 {

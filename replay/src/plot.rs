@@ -378,12 +378,20 @@ pub fn windows(
                     .map(|&xy| Circle::new(xy, 1, c.mix(0.5).filled())),
             )
             .map_err(plot_error)?;
-        for (label, curve) in curves {
+        // Each surface's curve in its own grey, darkest first.
+        for (j, (label, curve)) in curves.iter().enumerate() {
+            let level = (j * 70).min(180) as u8;
+            let grey = RGBColor(level, level, level);
             chart
-                .draw_series(LineSeries::new(curve.iter().copied(), BLACK.stroke_width(1)))
+                .draw_series(LineSeries::new(curve.iter().copied(), grey.stroke_width(2)))
                 .map_err(plot_error)?
                 .label(label.as_str())
-                .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], BLACK));
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 18, y)], grey.stroke_width(2))
+                });
+        }
+        if i == 0 && !curves.is_empty() {
+            legend(&mut chart, SeriesLabelPosition::UpperRight)?;
         }
     }
     root.present().map_err(plot_error)?;

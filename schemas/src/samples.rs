@@ -62,6 +62,9 @@ sample! {
         pub sigma: f64 as "float64",
         /// Time the estimator spent on this tick.
         pub compute_ns: u64 as "uint64",
+        /// Time the estimator waited for a core while ready to run, so far [ns] (realtime; 0 in
+        /// lockstep).
+        pub run_delay_ns: u64 as "uint64",
         /// [`VariantCode`](crate::VariantCode) of the estimator.
         pub variant: u32 as "uint32",
         /// 1 when `optimal_slip` may be used as set point, else 0.
@@ -84,6 +87,11 @@ sample! {
         pub slip_error: f64 as "float64",
         /// State of the PI integrator.
         pub integrator: f64 as "float64",
+        /// Time the controller spent on this tick (realtime; 0 in lockstep and `sim`).
+        pub compute_ns: u64 as "uint64",
+        /// Time the controller waited for a core while ready to run, so far [ns] (realtime; 0 in
+        /// lockstep).
+        pub run_delay_ns: u64 as "uint64",
         /// 1 when the controller fell back to its conservative set point, else 0.
         pub fallback: u32 as "uint32",
         /// 1 in open loop (constant torque), 0 in closed loop.
@@ -108,6 +116,9 @@ sample! {
         /// Ticks skipped (integrated with the command held, not published) just before this
         /// one, by the `skip` overrun policy.
         pub skipped_ticks: u64 as "uint64",
+        /// Time the plant waited for a core while ready to run, so far [ns] (realtime; 0 in
+        /// lockstep).
+        pub run_delay_ns: u64 as "uint64",
         /// 1 when command k missed its deadline and the previous one was held.
         pub deadline_missed: u32 as "uint32",
         /// 1 in realtime mode, 0 in lockstep.
@@ -241,9 +252,9 @@ mod tests {
     fn sizes_are_as_designed() {
         assert_eq!(std::mem::size_of::<Measurement>(), 40);
         assert_eq!(std::mem::size_of::<Truth>(), 88);
-        assert_eq!(std::mem::size_of::<Estimate>(), 72);
-        assert_eq!(std::mem::size_of::<Command>(), 64);
-        assert_eq!(std::mem::size_of::<Timing>(), 64);
+        assert_eq!(std::mem::size_of::<Estimate>(), 80);
+        assert_eq!(std::mem::size_of::<Command>(), 80);
+        assert_eq!(std::mem::size_of::<Timing>(), 72);
         assert_eq!(std::mem::size_of::<Log>(), 264);
     }
 
@@ -275,7 +286,7 @@ mod tests {
         assert!(matches!(
             Timing::from_cdr(&cdr[..20]),
             Err(CdrDecodeError::Length {
-                expected: 64,
+                expected: 72,
                 found: 16
             })
         ));

@@ -1,7 +1,7 @@
 //! `slipstream run`: starts the service processes of a run in their own namespace, watches
 //! them, assembles the summary from what they publish, and stops them all however it ends.
 
-use crate::observe::{observe, Observed, OverrunEvent};
+use crate::observe::{observe, MissCauses, Observed, OverrunEvent};
 use anyhow::{anyhow, bail, Context, Result};
 use serde::Serialize;
 use slipstream_ipc::process::{signal_name, terminate, TERMINATED_EXIT_CODE};
@@ -70,6 +70,8 @@ pub struct StackSummary {
     pub skipped_ticks: u64,
     /// The overruns, in order (the first 1,000).
     pub overrun_events: Vec<OverrunEvent>,
+    /// What each deadline miss is put down to.
+    pub miss_causes: MissCauses,
     pub loop_latency_us: Latency,
     /// Ticks per second of wall time, from the first tick to the last.
     pub ticks_per_s: f64,
@@ -322,6 +324,7 @@ fn summarise(
         overruns: observed.overruns,
         skipped_ticks: observed.skipped_ticks,
         overrun_events: observed.overrun_events,
+        miss_causes: observed.miss_causes,
         loop_latency_us: Latency {
             p50: percentile(&latencies, 0.5),
             p99: percentile(&latencies, 0.99),

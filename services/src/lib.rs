@@ -9,5 +9,5 @@ mod observe;
 pub mod roles;
 
 pub use launcher::{launch, LaunchError, LaunchOptions, StackSummary, TickSink};
-pub use observe::OverrunEvent;
+pub use observe::{MissCauses, OverrunEvent, COMPUTE_BUDGET_NS, WAIT_BUDGET_NS};
 pub use slipstream_run::{Mode, Overrun, RunSpec};

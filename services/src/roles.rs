@@ -2,7 +2,7 @@
 
 use anyhow::{bail, Context, Result};
 use slipstream_controller::{ControllerEvent, SlipController};
-use slipstream_ipc::process::TERMINATED_EXIT_CODE;
+use slipstream_ipc::process::{self, TERMINATED_EXIT_CODE};
 use slipstream_ipc::{self as ipc, Pub, Stack, Waiter, Wake};
 use slipstream_plant::{Plant, PlantStatus};
 use slipstream_run::{Mode, Overrun, RunSpec};
@@ -225,6 +225,7 @@ pub fn plant(args: &ServiceArgs) -> Result<()> {
     if realtime {
         realtime_scheduling("plant");
     }
+    let mut run_delay = process::RunDelay::of_this_thread();
     let mut clock = TickClock::new(Instant::now());
     let mut torque_nm = 0.0;
     let mut misses = 0u64;
@@ -258,6 +259,7 @@ pub fn plant(args: &ServiceArgs) -> Result<()> {
             overruns: clock.overruns,
             overrun_ns: after_overrun.0.as_nanos() as u64,
             skipped_ticks: after_overrun.1,
+            run_delay_ns: if realtime { run_delay.read() } else { 0 },
         };
         after_overrun = (Duration::ZERO, 0);
         ports
@@ -365,9 +367,11 @@ pub fn estimator(args: &ServiceArgs) -> Result<()> {
     let estimates = stack.publisher::<Estimate>()?;
     let logs = stack.publisher::<Log>()?;
     let wake_controller = stack.notifier(Wake::Controller)?;
-    if args.mode == Mode::Realtime {
+    let realtime = args.mode == Mode::Realtime;
+    if realtime {
         realtime_scheduling("estimator");
     }
+    let mut run_delay = process::RunDelay::of_this_thread();
     let mut truth = VecDeque::<Truth>::new();
     // The fault of the measurements being rejected now, and since when.
     let mut rejecting: Option<(MeasurementFault, u64)> = None;
@@ -389,6 +393,9 @@ pub fn estimator(args: &ServiceArgs) -> Result<()> {
             let started = Instant::now();
             let mut estimate = estimator.step(&m, optimal);
             estimate.compute_ns = started.elapsed().as_nanos() as u64;
+            if realtime {
+                estimate.run_delay_ns = run_delay.read();
+            }
             rejecting = report_rejections(&logs, m.tick, estimator.measurement_fault(), rejecting);
             estimates
                 .send_copy(estimate)
@@ -474,6 +481,7 @@ pub fn controller(args: &ServiceArgs) -> Result<()> {
     if realtime {
         realtime_scheduling("controller");
     }
+    let mut run_delay = process::RunDelay::of_this_thread();
     let mut latest: Option<Estimate> = None;
     let mut pending: VecDeque<(Measurement, Instant)> = VecDeque::new();
     let mut previous_tick = 0u64;
@@ -504,7 +512,12 @@ pub fn controller(args: &ServiceArgs) -> Result<()> {
             }
             pending.pop_front();
             previous_tick = m.tick;
-            let output = controller.step(&m, latest.as_ref());
+            let started = Instant::now();
+            let mut output = controller.step(&m, latest.as_ref());
+            if realtime {
+                output.command.compute_ns = started.elapsed().as_nanos() as u64;
+                output.command.run_delay_ns = run_delay.read();
+            }
             commands
                 .send_copy(output.command)
                 .context("publishing the command")?;

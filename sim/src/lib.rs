@@ -99,7 +99,8 @@ pub struct RunSummary {
     pub locked_ticks: u64,
     pub stop_distance_m: f64,
     pub stop_time_s: f64,
-    /// RMSE of the offered set point λ̂* against the true λ*, over every tick.
+    /// RMSE of the offered set point λ̂* against the true λ*, over every tick; on a tick
+    /// without a valid estimate, of the controller's fallback set point instead.
     pub rmse: f64,
     /// Ticks on which the controller used its fallback set point.
     pub fallback_ticks: u64,
@@ -116,8 +117,15 @@ pub struct SummaryBuilder {
 
 impl SummaryBuilder {
     pub fn add(&mut self, record: &TickRecord) {
-        self.rmse
-            .add(record.estimate.optimal_slip, record.truth.optimal_slip);
+        let e = &record.estimate;
+        // While the estimator offers nothing (a learned variant's warm-up) the loop runs on
+        // the controller's fallback: that is the set point of the tick.
+        let offered = if e.valid != 0 && e.optimal_slip.is_finite() {
+            e.optimal_slip
+        } else {
+            record.command.set_point
+        };
+        self.rmse.add(offered, record.truth.optimal_slip);
         self.ticks += 1;
         self.locked_ticks += u64::from(record.truth.wheel_locked);
         self.fallback_ticks += u64::from(record.command.fallback);

@@ -327,6 +327,8 @@ impl SlipController {
                 set_point,
                 slip_error,
                 integrator: self.integrator,
+                compute_ns: 0,
+                run_delay_ns: 0,
                 fallback: u32::from(fallback_active),
                 open_loop: u32::from(self.config.mode == LoopMode::Open),
             },

@@ -114,6 +114,7 @@ fn output(
         raw_optimal_slip: raw.optimal_slip,
         sigma: raw.sigma,
         compute_ns: 0,
+        run_delay_ns: 0,
         variant: variant.code(),
         valid: u32::from(raw.valid && optimal_slip.is_finite()),
     }
