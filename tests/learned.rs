@@ -14,15 +14,21 @@ fn card() -> serde_json::Value {
     serde_json::from_str(&text).unwrap()
 }
 
-#[test]
-fn shipped_models_reproduce_the_card_on_a_regenerated_test_set() {
-    let card = card();
+/// The card's seed and the dataset it made.
+fn card_dataset(card: &serde_json::Value) -> (u64, slipstream_train::Dataset) {
     let seed = card["seed"].as_u64().unwrap();
     let dataset = DatasetConfig {
         seed,
         ..DatasetConfig::default()
     }
     .generate();
+    (seed, dataset)
+}
+
+#[test]
+fn shipped_models_reproduce_the_card_on_a_regenerated_test_set() {
+    let card = card();
+    let (seed, dataset) = card_dataset(&card);
     assert_eq!(serde_json::to_value(&dataset.split).unwrap(), card["split"]);
     let mut standard = learned::load(NetworkKind::Standard, &ModelSource::Shipped).unwrap();
     let mut dropout = learned::load(NetworkKind::Dropout, &ModelSource::Shipped).unwrap();
@@ -139,11 +145,16 @@ fn kalman_smooths_the_mc_dropout_estimate() {
         let mut estimator = EstimatorConfig::for_variant(variant)
             .build(Vehicle::REFERENCE)
             .unwrap();
-        let sq: f64 = stream
+        // Over the ticks with an estimate (both variants have the same warm-up).
+        let errors: Vec<f64> = stream
             .iter()
-            .map(|(m, truth)| (estimator.step(m, f64::NAN).optimal_slip - truth).powi(2))
-            .sum();
-        (sq / stream.len() as f64).sqrt()
+            .map(|(m, _)| estimator.step(m, f64::NAN))
+            .zip(&stream)
+            .filter(|(e, _)| e.valid != 0)
+            .map(|(e, (_, truth))| (e.optimal_slip - truth).powi(2))
+            .collect();
+        assert!(errors.len() + 250 > stream.len(), "{} of {}", errors.len(), stream.len());
+        (errors.iter().sum::<f64>() / errors.len() as f64).sqrt()
     };
     let (mlp_d, kal) = (rmse(VariantCode::MlpD), rmse(VariantCode::Kal));
     assert!(kal < mlp_d, "kal {kal} vs mlp-d {mlp_d}");
@@ -156,15 +167,22 @@ fn learned_variants_run_closed_loop_deterministically() {
             builtin("wdw").unwrap(),
             EstimatorConfig::for_variant(variant),
         );
+        // σ of the ticks with an estimate (none in the warm-up).
         let mut sigmas = Vec::new();
-        let a = run_with(&config, |r| sigmas.push(r.estimate.sigma)).unwrap();
+        let a = run_with(&config, |r| {
+            if r.estimate.valid != 0 {
+                sigmas.push(r.estimate.sigma)
+            }
+        })
+        .unwrap();
+        assert!(sigmas.len() > 5000, "{variant}: {} valid estimates", sigmas.len());
         let b = slipstream_sim::run(&config).unwrap();
         assert_eq!(a, b);
         assert!(a.stopped, "{variant}: {a:?}");
         match variant {
             VariantCode::MlpS => assert!(sigmas.iter().all(|s| s.is_nan())),
             _ => assert!(
-                sigmas.iter().skip(10).all(|s| s.is_finite() && *s >= 0.0),
+                sigmas.iter().all(|s| s.is_finite() && *s >= 0.0),
                 "{variant}"
             ),
         }
@@ -175,12 +193,7 @@ fn learned_variants_run_closed_loop_deterministically() {
 /// byte. Only `mlp-s` runs by default: it takes about 2.5 minutes on 2 cores.
 fn fresh_training_equals_the_shipped(name: &str, dropout: f64, shipped: &[u8]) {
     let card = card();
-    let seed = card["seed"].as_u64().unwrap();
-    let dataset = DatasetConfig {
-        seed,
-        ..DatasetConfig::default()
-    }
-    .generate();
+    let (seed, dataset) = card_dataset(&card);
     let config = slipstream_train::TrainConfig {
         epochs: card["epochs"].as_u64().unwrap() as usize,
         ..slipstream_train::TrainConfig::paper(dropout, seed)

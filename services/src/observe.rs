@@ -12,6 +12,7 @@ use std::sync::{mpsc, Arc};
 use std::time::{Duration, Instant};
 
 /// What the observer thread collected.
+#[derive(Default)]
 pub(crate) struct Observed {
     pub summary: SummaryBuilder,
     pub final_truth: Option<Truth>,
@@ -318,19 +319,7 @@ pub(crate) fn observe(
     };
     let wake = ipc::Waiter::new(&listener, &waitset)?;
     let mut pending = Pending::default();
-    let mut observed = Observed {
-        summary: SummaryBuilder::default(),
-        final_truth: None,
-        latencies_ns: Vec::new(),
-        misses: 0,
-        overruns: 0,
-        skipped_ticks: 0,
-        overrun_events: Vec::new(),
-        miss_causes: MissCauses::default(),
-        attribution: Attribution::default(),
-        span: None,
-        seen: [0; 6],
-    };
+    let mut observed = Observed::default();
     loop {
         let finishing = done.load(Ordering::Acquire);
         observed.attribution.sample_steal();
@@ -395,19 +384,7 @@ mod tests {
 
     #[test]
     fn each_miss_is_put_down_to_the_first_cause_that_applies() {
-        let mut observed = Observed {
-            summary: SummaryBuilder::default(),
-            final_truth: None,
-            latencies_ns: Vec::new(),
-            misses: 0,
-            overruns: 0,
-            skipped_ticks: 0,
-            overrun_events: Vec::new(),
-            miss_causes: MissCauses::default(),
-            attribution: Attribution::default(),
-            span: None,
-            seen: [0; 6],
-        };
+        let mut observed = Observed::default();
         // Tick 10: the estimator computed 600 µs. Tick 20: it waited 300 µs for a core.
         // Tick 30: the plant waited. Tick 40: nothing to blame. Tick 101 follows an overrun
         // at tick 100.
