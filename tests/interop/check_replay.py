@@ -46,11 +46,18 @@ def main(path, report_path, recorded_variant):
         series = estimates.get(variant, [])
         check(f"/replay/{variant}/estimate: one per measurement", len(series) == measurements,
               f"{len(series)} vs {measurements}")
-        errors = [(e.optimal_slip - truth[e.tick]) ** 2 for e in series if e.tick in truth]
+        # As the report counts it: where a variant offers no estimate (a learned variant's
+        # warm-up) the controller's default fallback set point, 0.05.
+        offered = lambda e: e.optimal_slip if e.valid and math.isfinite(e.optimal_slip) else 0.05
+        errors = [(offered(e) - truth[e.tick]) ** 2 for e in series if e.tick in truth]
         rmse = math.sqrt(sum(errors) / len(errors)) if errors else float("nan")
         check(f"{variant}: RMSE from the decoded messages equals the report's",
               abs(rmse - row["rmse"]) < 1e-12, f"{rmse} vs {row['rmse']}")
-    same = all(recorded.get(e.tick) == e.optimal_slip for e in estimates.get(recorded_variant, []))
+    def same_value(a, b):
+        return a == b or (a is not None and math.isnan(a) and math.isnan(b))
+
+    same = all(same_value(recorded.get(e.tick), e.optimal_slip)
+               for e in estimates.get(recorded_variant, []))
     check(f"/replay/{recorded_variant}/estimate equals /estimator/estimate", same)
     print(f"{sum(checks)} of {len(checks)} checks passed")
     return 0 if all(checks) else 1
