@@ -28,7 +28,7 @@ fn card_dataset(card: &serde_json::Value) -> (u64, slipstream_train::Dataset) {
 #[test]
 fn shipped_models_reproduce_the_card_on_a_regenerated_test_set() {
     let card = card();
-    let (seed, dataset) = card_dataset(&card);
+    let (_, dataset) = card_dataset(&card);
     assert_eq!(serde_json::to_value(&dataset.split).unwrap(), card["split"]);
     let mut standard = learned::load(NetworkKind::Standard, &ModelSource::Shipped).unwrap();
     let mut dropout = learned::load(NetworkKind::Dropout, &ModelSource::Shipped).unwrap();
