@@ -424,7 +424,9 @@ fn figures(report: &Report, out: &Path, plots: &Path) -> Vec<(String, String)> {
                 let values = groups
                     .iter()
                     .map(|s| match (report.run(s, v), report.run(s, "gt")) {
-                        (Some(r), Some(gt)) => 100.0 * (r.stop_distance_m / gt.stop_distance_m - 1.0),
+                        (Some(r), Some(gt)) => {
+                            100.0 * (r.stop_distance_m / gt.stop_distance_m - 1.0)
+                        }
                         _ => f64::NAN,
                     })
                     .collect();

@@ -4,7 +4,9 @@ use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use slipstream_estimator::learned::{self, LearnedConfig, McDropout};
 use slipstream_train::closed_loop::{self, Collect, Drivers};
-use slipstream_train::{evaluate, Card, DatasetConfig, EpochReport, LearningRow, TrainConfig, Windows};
+use slipstream_train::{
+    evaluate, Card, DatasetConfig, EpochReport, LearningRow, TrainConfig, Windows,
+};
 use std::path::{Path, PathBuf};
 
 #[derive(clap::Args)]
@@ -104,7 +106,7 @@ pub fn train(args: TrainArgs) -> Result<()> {
         };
         let (bar, report) = epoch_progress(name, config.epochs);
         let trained = slipstream_train::train(&dataset, &config, report)
-        .with_context(|| format!("training {name}"))?;
+            .with_context(|| format!("training {name}"))?;
         bar.finish();
         let path = args.out.join(format!("{name}.safetensors"));
         write_atomically(&path, &trained.safetensors)?;

@@ -153,7 +153,12 @@ fn kalman_smooths_the_mc_dropout_estimate() {
             .filter(|(e, _)| e.valid != 0)
             .map(|(e, (_, truth))| (e.optimal_slip - truth).powi(2))
             .collect();
-        assert!(errors.len() + 250 > stream.len(), "{} of {}", errors.len(), stream.len());
+        assert!(
+            errors.len() + 250 > stream.len(),
+            "{} of {}",
+            errors.len(),
+            stream.len()
+        );
         (errors.iter().sum::<f64>() / errors.len() as f64).sqrt()
     };
     let (mlp_d, kal) = (rmse(VariantCode::MlpD), rmse(VariantCode::Kal));
@@ -175,7 +180,11 @@ fn learned_variants_run_closed_loop_deterministically() {
             }
         })
         .unwrap();
-        assert!(sigmas.len() > 5000, "{variant}: {} valid estimates", sigmas.len());
+        assert!(
+            sigmas.len() > 5000,
+            "{variant}: {} valid estimates",
+            sigmas.len()
+        );
         let b = slipstream_sim::run(&config).unwrap();
         assert_eq!(a, b);
         assert!(a.stopped, "{variant}: {a:?}");
@@ -199,7 +208,11 @@ fn fresh_training_equals_the_shipped(name: &str, dropout: f64, shipped: &[u8]) {
         ..slipstream_train::TrainConfig::paper(dropout, seed)
     };
     let fresh = slipstream_train::train(&dataset, &config, |_| {}).unwrap();
-    assert_eq!(fresh.best_epoch, card_best_epoch(&card, name), "{name}: best epoch");
+    assert_eq!(
+        fresh.best_epoch,
+        card_best_epoch(&card, name),
+        "{name}: best epoch"
+    );
     // Compared as a flag, not printed: the files are 350 kB.
     assert!(
         fresh.safetensors == shipped,

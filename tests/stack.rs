@@ -398,7 +398,15 @@ fn a_5_ms_plant_stall_is_one_overrun_and_not_a_cascade_of_misses() {
     for policy in ["skip", "stretch"] {
         let trace = format!("stalled-plant-{policy}.csv");
         let launcher = slipstream()
-            .args(["run", "--scenario", "d", "--estimator", "rls", "--mode", "realtime"])
+            .args([
+                "run",
+                "--scenario",
+                "d",
+                "--estimator",
+                "rls",
+                "--mode",
+                "realtime",
+            ])
             .args(["--overrun", policy, "--json", "--trace", &trace])
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
@@ -413,9 +421,15 @@ fn a_5_ms_plant_stall_is_one_overrun_and_not_a_cascade_of_misses() {
             .unwrap()
             .0
             .to_string();
-        Command::new("kill").args(["-STOP", &plant]).status().unwrap();
+        Command::new("kill")
+            .args(["-STOP", &plant])
+            .status()
+            .unwrap();
         std::thread::sleep(Duration::from_millis(5));
-        Command::new("kill").args(["-CONT", &plant]).status().unwrap();
+        Command::new("kill")
+            .args(["-CONT", &plant])
+            .status()
+            .unwrap();
         let (out, _) = wait_with_timeout(launcher, Duration::from_secs(30));
         let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
         assert!(out.status.success(), "{policy}: {stderr}");

@@ -47,12 +47,7 @@ impl RunDelay {
 pub fn steal_ticks() -> Option<u64> {
     let stat = std::fs::read_to_string("/proc/stat").ok()?;
     // cpu  user nice system idle iowait irq softirq steal …
-    stat.lines()
-        .next()?
-        .split_whitespace()
-        .nth(8)?
-        .parse()
-        .ok()
+    stat.lines().next()?.split_whitespace().nth(8)?.parse().ok()
 }
 
 /// Environment variable in which the launcher tells a child its pid, for [`die_with_parent`].

@@ -341,18 +341,21 @@ pub fn windows(
 ) -> Result<()> {
     let columns = pairs.len().clamp(1, 4);
     let rows = pairs.len().div_ceil(columns).max(1);
-    let root = SVGBackend::new(path, (340 * columns as u32, 40 + 300 * rows as u32))
-        .into_drawing_area();
+    let root =
+        SVGBackend::new(path, (340 * columns as u32, 40 + 300 * rows as u32)).into_drawing_area();
     root.fill(&WHITE).map_err(plot_error)?;
-    let root = root
-        .titled(title, ("sans-serif", 22))
-        .map_err(plot_error)?;
+    let root = root.titled(title, ("sans-serif", 22)).map_err(plot_error)?;
     let mu_max = curves
         .iter()
         .flat_map(|(_, c)| c.iter().map(|p| p.1))
         .fold(0.2f64, f64::max)
         * 1.25;
-    for (i, (panel, p)) in root.split_evenly((rows, columns)).iter().zip(pairs).enumerate() {
+    for (i, (panel, p)) in root
+        .split_evenly((rows, columns))
+        .iter()
+        .zip(pairs)
+        .enumerate()
+    {
         let mut chart = ChartBuilder::on(panel)
             .caption(p.name, ("sans-serif", 16))
             .margin(8)

@@ -163,8 +163,8 @@ impl Manifest {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use slipstream_schemas::VariantCode;
     use slipstream_estimator::learned::SHIPPED_MLP_D;
+    use slipstream_schemas::VariantCode;
 
     #[test]
     fn sha256_of_a_known_text() {

@@ -192,8 +192,10 @@ impl Observed {
                 misses_after: 0,
             });
         }
-        let plant_waited =
-            t.run_delay_ns.saturating_sub(self.attribution.plant_wait_ns) > WAIT_BUDGET_NS;
+        let plant_waited = t
+            .run_delay_ns
+            .saturating_sub(self.attribution.plant_wait_ns)
+            > WAIT_BUDGET_NS;
         self.attribution.plant_wait_ns = t.run_delay_ns;
         if t.deadline_missed != 0 {
             let mut after_overrun = false;

@@ -61,7 +61,9 @@ pub enum CollectError {
 /// The estimators that drive run `run`.
 fn drivers_of(drivers: &Drivers, run: u64) -> Vec<EstimatorConfig> {
     match drivers {
-        Drivers::Seed { fixed_slips: [lo, hi] } => {
+        Drivers::Seed {
+            fixed_slips: [lo, hi],
+        } => {
             // A reproducible slip per run, spread over [lo, hi] (golden-ratio sequence).
             let u = (run as f64 * 0.618_033_988_749_895).fract();
             let mut fixed = EstimatorConfig::for_variant(VariantCode::Fixed);
@@ -120,8 +122,9 @@ pub fn collect(
                 reason,
             };
             let drawn = spec.draw(run);
-            let scenario = slipstream_scenarios::parse(&format!("{}#{run}", spec.name), &drawn.text)
-                .map_err(|e| fail(e.to_string()))?;
+            let scenario =
+                slipstream_scenarios::parse(&format!("{}#{run}", spec.name), &drawn.text)
+                    .map_err(|e| fail(e.to_string()))?;
             let mut windows = Windows::default();
             for estimator in drivers_of(drivers, run) {
                 let mut config = RunConfig::new(scenario.clone(), estimator);

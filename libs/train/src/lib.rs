@@ -11,4 +11,6 @@ mod trainer;
 
 pub use dataset::{Dataset, DatasetConfig, Split, Windows};
 pub use report::{evaluate, Card, LearningRow};
-pub use trainer::{framework_forward, train, train_on, EpochReport, TrainConfig, TrainError, Trained};
+pub use trainer::{
+    framework_forward, train, train_on, EpochReport, TrainConfig, TrainError, Trained,
+};

@@ -105,7 +105,11 @@ mod tests {
         {
             let _flush = FlushToZero::new();
             assert_eq!(product(tiny, 1.0), 0.0, "a subnormal input reads as zero");
-            assert_eq!(product(f32::MIN_POSITIVE, 0.5), 0.0, "a subnormal result is zero");
+            assert_eq!(
+                product(f32::MIN_POSITIVE, 0.5),
+                0.0,
+                "a subnormal result is zero"
+            );
         }
         assert!(product(tiny, 1.0) > 0.0, "the previous mode is back");
     }

@@ -311,10 +311,18 @@ mod subnormal_tests {
         let (mut dirty, mut clean) = (build(tiny), build(0.0));
         let x = vec![1.0f32; INPUT];
         assert_eq!(clean.forward(&x), 0.0);
-        assert_eq!(dirty.forward(&x), 0.0, "subnormal activations must count as zero");
+        assert_eq!(
+            dirty.forward(&x),
+            0.0,
+            "subnormal activations must count as zero"
+        );
         // The same layer without the mode keeps a (subnormal) activation.
         let mut h1 = vec![0.0; HIDDEN];
         dirty.hidden1(&x, &mut h1);
-        assert!(h1[0] > 0.0, "the arithmetic underneath keeps subnormals: {}", h1[0]);
+        assert!(
+            h1[0] > 0.0,
+            "the arithmetic underneath keeps subnormals: {}",
+            h1[0]
+        );
     }
 }
