@@ -37,17 +37,23 @@ pub struct TrainArgs {
     runs: u64,
 }
 
-/// A progress bar over the epochs of one network, or a line every 10 epochs without a
-/// terminal.
-fn epoch_progress(name: &str, epochs: usize) -> (ProgressBar, impl FnMut(&EpochReport) + '_) {
-    let bar = ProgressBar::new(epochs as u64).with_style(
-        ProgressStyle::with_template(
-            "{prefix} [{bar:30}] epoch {pos}/{len} {msg} ({elapsed}, eta {eta})",
-        )
+/// `prefix [=====>    ] COUNTER (elapsed, eta)`.
+fn progress_bar(len: u64, counter: &str, prefix: &str) -> ProgressBar {
+    let bar = ProgressBar::new(len).with_style(
+        ProgressStyle::with_template(&format!(
+            "{{prefix}} [{{bar:30}}] {counter} ({{elapsed}}, eta {{eta}})"
+        ))
         .expect("valid template")
         .progress_chars("=> "),
     );
-    bar.set_prefix(name.to_owned());
+    bar.set_prefix(prefix.to_owned());
+    bar
+}
+
+/// A progress bar over the epochs of one network, or a line every 10 epochs without a
+/// terminal.
+fn epoch_progress(name: &str, epochs: usize) -> (ProgressBar, impl FnMut(&EpochReport) + '_) {
+    let bar = progress_bar(epochs as u64, "epoch {pos}/{len} {msg}", name);
     let handle = bar.clone();
     let report = move |r: &EpochReport| {
         handle.set_position(r.epoch as u64);
@@ -208,12 +214,7 @@ fn collect_round(
     drivers: &Drivers,
     what: &str,
 ) -> Result<Windows> {
-    let bar = ProgressBar::new(runs.end - runs.start).with_style(
-        ProgressStyle::with_template("{prefix} [{bar:30}] run {pos}/{len} ({elapsed}, eta {eta})")
-            .expect("valid template")
-            .progress_chars("=> "),
-    );
-    bar.set_prefix(what.to_owned());
+    let bar = progress_bar(runs.end - runs.start, "run {pos}/{len}", what);
     let tick = || bar.inc(1);
     let windows = closed_loop::collect(spec, runs, drivers, &Collect::default(), &tick)?;
     bar.finish_and_clear();

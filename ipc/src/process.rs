@@ -8,10 +8,12 @@ use nix::unistd::{getppid, Pid};
 
 /// How long the calling thread has waited for a core while ready to run, so far [ns]: the
 /// second field of `/proc/thread-self/schedstat`. It grows when the thread is preempted and
-/// when its wake-up finds every core busy. The file is opened once and re-read in place.
+/// when its wake-up finds every core busy. The file is opened once and read in place with one
+/// `pread` a call (procfs renders the whole line each time), into a fixed buffer.
 pub struct RunDelay {
     file: Option<std::fs::File>,
-    text: Vec<u8>,
+    text: [u8; 96],
+    len: usize,
 }
 
 impl RunDelay {
@@ -19,21 +21,19 @@ impl RunDelay {
     pub fn of_this_thread() -> Self {
         Self {
             file: std::fs::File::open("/proc/thread-self/schedstat").ok(),
-            text: Vec::with_capacity(64),
+            text: [0; 96],
+            len: 0,
         }
     }
 
     /// 0 where the kernel does not report it.
     pub fn read(&mut self) -> u64 {
-        use std::io::{Read, Seek};
-        let Some(file) = &mut self.file else {
+        use std::os::unix::fs::FileExt;
+        let Some(file) = &self.file else {
             return 0;
         };
-        self.text.clear();
-        if file.rewind().is_err() || file.read_to_end(&mut self.text).is_err() {
-            return 0;
-        }
-        std::str::from_utf8(&self.text)
+        self.len = file.read_at(&mut self.text, 0).unwrap_or(0);
+        std::str::from_utf8(&self.text[..self.len])
             .ok()
             .and_then(|t| t.split_whitespace().nth(1))
             .and_then(|v| v.parse().ok())
@@ -130,7 +130,7 @@ mod tests {
             assert!(delay.file.is_some());
             // The test thread has run, so it has a schedstat line; a thread that never
             // waited reads 0, which is a valid reading too.
-            assert!(!delay.text.is_empty());
+            assert!(delay.len > 0);
         }
     }
 }

@@ -101,12 +101,10 @@ pub fn replay(
             // Where the variant offers no estimate (a learned variant's warm-up) a controller
             // runs on its fallback set point, as the closed-loop summary counts it.
             if truth.is_finite() {
-                let offered = if e.valid != 0 && e.optimal_slip.is_finite() {
-                    e.optimal_slip
-                } else {
-                    ControllerConfig::DEFAULT_FALLBACK_SLIP
-                };
-                r.add(offered, *truth);
+                r.add(
+                    e.optimal_slip_or(ControllerConfig::DEFAULT_FALLBACK_SLIP),
+                    *truth,
+                );
             }
         }
         if (k + 1) % REPORT_EVERY == 0 {

@@ -56,6 +56,14 @@ fn finite_points(t: &[f64], y: &[f64]) -> Vec<(f64, f64)> {
         .collect()
 }
 
+/// Every finite value of every series.
+fn finite_values<'a>(series: &'a [(&str, Vec<f64>)]) -> impl Iterator<Item = f64> + 'a {
+    series
+        .iter()
+        .flat_map(|(_, v)| v.iter().copied())
+        .filter(|v| v.is_finite())
+}
+
 fn plot_error<E: std::error::Error + Send + Sync>(e: DrawingAreaErrorKind<E>) -> anyhow::Error {
     anyhow!("drawing: {e}")
 }
@@ -180,7 +188,6 @@ pub fn time_response(
     Ok(())
 }
 
-/// Grouped bars: for each group (a scenario), one bar per series (a variant); NaN leaves a gap.
 /// Cumulative distributions, one line per series: the share of values ≤ x (an empirical CDF),
 /// for distributions such as a sweep's stop-distance ratios.
 pub fn cumulative(
@@ -191,14 +198,8 @@ pub fn cumulative(
 ) -> Result<()> {
     let root = SVGBackend::new(path, (1100, 620)).into_drawing_area();
     root.fill(&WHITE).map_err(plot_error)?;
-    let finite = || {
-        series
-            .iter()
-            .flat_map(|(_, v)| v.iter())
-            .filter(|v| v.is_finite())
-    };
-    let lo = finite().fold(f64::INFINITY, |a, b| a.min(*b));
-    let hi = finite().fold(f64::NEG_INFINITY, |a, b| a.max(*b));
+    let lo = finite_values(series).fold(f64::INFINITY, f64::min);
+    let hi = finite_values(series).fold(f64::NEG_INFINITY, f64::max);
     let (lo, hi) = if lo.is_finite() && hi > lo {
         (lo, hi)
     } else {
@@ -242,6 +243,7 @@ pub fn cumulative(
     Ok(())
 }
 
+/// Grouped bars: for each group (a scenario), one bar per series (a variant); NaN leaves a gap.
 pub fn grouped_bars(
     path: &Path,
     title: &str,
@@ -251,15 +253,9 @@ pub fn grouped_bars(
 ) -> Result<()> {
     let root = SVGBackend::new(path, (1300, 560)).into_drawing_area();
     root.fill(&WHITE).map_err(plot_error)?;
-    let finite = || {
-        series
-            .iter()
-            .flat_map(|(_, v)| v.iter())
-            .filter(|v| v.is_finite())
-    };
-    let y_max = finite().fold(1e-9f64, |a, b| a.max(*b)) * 1.12;
+    let y_max = finite_values(series).fold(1e-9f64, f64::max) * 1.12;
     // Bars below zero (a ratio's shortfall) get room too.
-    let y_min = finite().fold(0.0f64, |a, b| a.min(*b)) * 1.12;
+    let y_min = finite_values(series).fold(0.0f64, f64::min) * 1.12;
     let n = series.len().max(1);
     let mut chart = ChartBuilder::on(&root)
         .caption(title, ("sans-serif", 22))

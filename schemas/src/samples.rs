@@ -145,6 +145,19 @@ sample! {
     }
 }
 
+impl Estimate {
+    /// λ̂* where the estimate offers one (valid and finite), else `fallback`: the set point a
+    /// controller runs on. What the RMSE of a run is computed over.
+    #[inline]
+    pub fn optimal_slip_or(&self, fallback: f64) -> f64 {
+        if self.valid != 0 && self.optimal_slip.is_finite() {
+            self.optimal_slip
+        } else {
+            fallback
+        }
+    }
+}
+
 impl Log {
     /// A log sample; text beyond the capacity is cut at a character boundary.
     pub fn new(

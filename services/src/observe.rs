@@ -100,12 +100,17 @@ struct Attribution {
     recent: VecDeque<TickCost>,
     misses: VecDeque<Miss>,
     plant_wait_ns: u64,
+    /// Set by the first realtime timing: only realtime runs have misses to explain.
+    realtime: bool,
     /// (when, steal ticks) of the last [`STEAL_WINDOW`] and a little more.
     steal: VecDeque<(Instant, u64)>,
 }
 
 impl Attribution {
     fn sample_steal(&mut self) {
+        if !self.realtime {
+            return;
+        }
         if let Some(ticks) = ipc::process::steal_ticks() {
             let now = Instant::now();
             self.steal.push_back((now, ticks));
@@ -197,6 +202,7 @@ impl Observed {
             .saturating_sub(self.attribution.plant_wait_ns)
             > WAIT_BUDGET_NS;
         self.attribution.plant_wait_ns = t.run_delay_ns;
+        self.attribution.realtime |= t.realtime != 0;
         if t.deadline_missed != 0 {
             let mut after_overrun = false;
             if let Some(last) = self.overrun_events.last_mut() {

@@ -274,16 +274,16 @@ pub fn plant(args: &ServiceArgs) -> Result<()> {
         let mut status = plant.advance(torque_nm);
         if realtime && status == PlantStatus::Running {
             if let Some(late) = clock.wait_for(k + 1) {
-                let skipped = match args.overrun {
+                let passed = match args.overrun {
                     Overrun::Skip => late.as_nanos() as u64 / TICK_NS,
                     Overrun::Stretch => 0,
                 };
-                // The skipped ticks' time passed with the command held: integrate it.
-                for _ in 0..skipped {
+                // The skipped ticks' time passed with the command held: integrate it (up to
+                // the end of the run, if it comes first).
+                let mut skipped = 0;
+                while skipped < passed && status == PlantStatus::Running {
                     status = plant.advance(torque_nm);
-                    if status != PlantStatus::Running {
-                        break;
-                    }
+                    skipped += 1;
                 }
                 clock.overran(k + 1 + skipped, args.overrun);
                 after_overrun = (late, skipped);
@@ -301,6 +301,23 @@ pub fn plant(args: &ServiceArgs) -> Result<()> {
             }
         }
         if status != PlantStatus::Running {
+            if after_overrun.1 > 0 {
+                // The run ended inside a skip: no tick follows to carry it, so a timing of the
+                // final tick does, and the skipped ticks are still accounted for.
+                let timing = Timing {
+                    tick: k + 1 + after_overrun.1,
+                    overruns: clock.overruns,
+                    overrun_ns: after_overrun.0.as_nanos() as u64,
+                    skipped_ticks: after_overrun.1,
+                    realtime: 1,
+                    deadline_misses: misses,
+                    ..Timing::default()
+                };
+                ports
+                    .timings
+                    .send_copy(timing)
+                    .context("publishing timing")?;
+            }
             return ports.publish_end(&mut plant, status);
         }
         if k % 256 == 0 && stack.termination_requested() {

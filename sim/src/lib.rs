@@ -117,14 +117,9 @@ pub struct SummaryBuilder {
 
 impl SummaryBuilder {
     pub fn add(&mut self, record: &TickRecord) {
-        let e = &record.estimate;
         // While the estimator offers nothing (a learned variant's warm-up) the loop runs on
         // the controller's fallback: that is the set point of the tick.
-        let offered = if e.valid != 0 && e.optimal_slip.is_finite() {
-            e.optimal_slip
-        } else {
-            record.command.set_point
-        };
+        let offered = record.estimate.optimal_slip_or(record.command.set_point);
         self.rmse.add(offered, record.truth.optimal_slip);
         self.ticks += 1;
         self.locked_ticks += u64::from(record.truth.wheel_locked);

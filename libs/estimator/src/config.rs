@@ -55,14 +55,10 @@ impl EstimatorConfig {
             change_detection: (variant == VariantCode::RlsCd).then_some(ChangeDetection::DEFAULT),
             ..RlsConfig::default()
         };
-        let learned = LearnedConfig {
-            warm_up_ticks: if variant == VariantCode::MlpCl {
-                0
-            } else {
-                LearnedConfig::default().warm_up_ticks
-            },
-            ..LearnedConfig::default()
-        };
+        let mut learned = LearnedConfig::default();
+        if variant == VariantCode::MlpCl {
+            learned.warm_up_ticks = 0;
+        }
         Self {
             variant,
             inverse_model: InverseModelConfig::default(),
