@@ -138,6 +138,15 @@ struct RunArgs {
     /// Run without the recorder.
     #[arg(long)]
     no_record: bool,
+    /// Serve every channel live to Foxglove (Open connection → Foxglove WebSocket) on
+    /// HOST:PORT. Needs slipstream-live: `cargo build --release -p slipstream-live`.
+    #[arg(long, value_name = "HOST:PORT", num_args = 0..=1,
+          default_missing_value = slipstream_run::DEFAULT_LIVE_ADDRESS)]
+    live: Option<slipstream_run::LiveAddress>,
+    /// Samples a second the live view forwards per topic (logs always go out).
+    #[arg(long, value_name = "HZ", default_value_t = slipstream_run::DEFAULT_LIVE_RATE_HZ,
+          requires = "live")]
+    live_rate: f64,
 }
 
 /// `runs/SCENARIO-VARIANT-YYYYMMDDTHHMMSSZ.mcap`, from the UTC time now.
@@ -177,6 +186,10 @@ fn run_stack(args: RunArgs) -> Result<()> {
         overrun: args.overrun,
         sink,
         record,
+        live: args.live.clone().map(|address| slipstream_services::LiveOptions {
+            address,
+            rate_hz: args.live_rate,
+        }),
     };
     let summary = slipstream_services::launch(spec, options)?;
     if args.sim.json {
@@ -229,6 +242,21 @@ fn run_stack(args: RunArgs) -> Result<()> {
             } else {
                 "INCOMPLETE (see the warnings above)"
             }
+        );
+    }
+    if let Some(live) = &summary.live {
+        let sum = |m: &std::collections::BTreeMap<String, u64>| m.values().sum::<u64>();
+        text += &format!(
+            "live view    {}: {} client connection(s), at most {} at once; {} samples forwarded at ≤ {} Hz a topic, {} not received; bridge CPU {:.2} s ({:.1} % of a core){}\n",
+            live.url,
+            live.connections,
+            live.peak_clients,
+            sum(&live.forwarded),
+            live.rate_hz,
+            sum(&live.lost),
+            live.cpu_s,
+            100.0 * live.cpu_share,
+            live.died.as_ref().map_or(String::new(), |d| format!("; {d}, the run went on without it")),
         );
     }
     emit(&text)

@@ -1,6 +1,7 @@
 //! The crate graph keeps its promises: the main build links no training stack, replay links no
 //! IPC, the recorder links the IPC layer and not the services, the algorithm libraries link no
-//! simulator, and only the IPC layer (and the sample types' derive) names iceoryx2.
+//! simulator, only the IPC layer (and the sample types' derive) names iceoryx2, and only the
+//! live bridge, outside the default build, links Foxglove's SDK (and tokio with it).
 
 use std::process::Command;
 
@@ -46,6 +47,30 @@ fn default_binaries_link_no_candle() {
     assert!(tree("slipstream", &["--features", "train"])
         .iter()
         .any(|c| c == "candle-core"));
+}
+
+#[test]
+fn only_the_live_bridge_links_foxglove_and_the_default_build_leaves_it_out() {
+    for package in ["slipstream", "slipstream-services", "slipstream-recorder"] {
+        let deps = tree(package, &[]);
+        for heavy in ["foxglove", "tokio", "slipstream-live"] {
+            assert!(!deps.iter().any(|c| c == heavy), "{package} links {heavy}");
+        }
+    }
+    assert!(links("slipstream-live", "foxglove"));
+    // No TLS stack: the SDK's default features are off.
+    let live = tree("slipstream-live", &[]);
+    for tls in ["rustls", "aws-lc-rs", "tokio-rustls"] {
+        assert!(!live.iter().any(|c| c == tls), "slipstream-live links {tls}");
+    }
+    let manifest = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/Cargo.toml"))
+        .unwrap();
+    let members = manifest
+        .split("default-members = [")
+        .nth(1)
+        .and_then(|rest| rest.split(']').next())
+        .unwrap();
+    assert!(!members.contains("live"), "default-members: {members}");
 }
 
 #[test]

@@ -49,6 +49,11 @@ impl Wake {
     }
 }
 
+/// A sample type that travels through the stack's services (every channel's sample).
+pub trait Topic: Sample + ZeroCopySend + Debug {}
+
+impl<T: Sample + ZeroCopySend + Debug> Topic for T {}
+
 /// Subscribers to the six channels, in [`slipstream_schemas::TOPICS`] order.
 pub type AllChannels = (
     Subscriber<Ipc, Measurement, ()>,

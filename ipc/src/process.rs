@@ -102,6 +102,17 @@ pub fn realtime_scheduling(priority: i32) -> Result<(), SchedulingRefused> {
     })
 }
 
+/// CPU time this process has used so far, user and system, all threads.
+pub fn cpu_time() -> std::time::Duration {
+    use nix::sys::resource::{getrusage, UsageWho};
+    getrusage(UsageWho::RUSAGE_SELF).map_or(std::time::Duration::ZERO, |u| {
+        let t = |tv: nix::sys::time::TimeVal| {
+            std::time::Duration::new(tv.tv_sec() as u64, tv.tv_usec() as u32 * 1000)
+        };
+        t(u.user_time()) + t(u.system_time())
+    })
+}
+
 /// Asks a child to stop (SIGTERM); one that has already gone is not an error.
 pub fn terminate(pid: u32) {
     if let Ok(pid) = i32::try_from(pid) {
@@ -117,6 +128,17 @@ pub fn signal_name(signal: i32) -> &'static str {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn cpu_time_grows_with_work() {
+        let before = cpu_time();
+        let mut x = 0u64;
+        let start = std::time::Instant::now();
+        while start.elapsed() < std::time::Duration::from_millis(50) {
+            x = std::hint::black_box(x.wrapping_mul(6364136223846793005).wrapping_add(1));
+        }
+        assert!(cpu_time() > before, "{x}");
+    }
 
     #[test]
     fn run_delay_is_read_and_never_goes_back() {

@@ -21,6 +21,40 @@ use std::time::{Duration, Instant};
 /// The recorded topics, in a fixed order (index = position in the counts).
 pub use slipstream_schemas::TOPICS;
 
+/// How one channel is described to readers: its topic, and the `ros2msg` schema its `cdr`
+/// messages follow.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ChannelDef {
+    pub topic: &'static str,
+    pub schema_name: &'static str,
+    pub schema: &'static str,
+}
+
+impl ChannelDef {
+    const fn of<T: Sample>() -> Self {
+        Self {
+            topic: T::TOPIC,
+            schema_name: T::SCHEMA_NAME,
+            schema: T::ROS2MSG,
+        }
+    }
+}
+
+/// Every channel as recordings and the live view describe it, in [`TOPICS`] order: the
+/// fixed-layout samples as their raw layout, `/stack/log` as `rcl_interfaces/msg/Log`.
+pub const CHANNELS: [ChannelDef; 6] = [
+    ChannelDef::of::<Measurement>(),
+    ChannelDef::of::<Truth>(),
+    ChannelDef::of::<Estimate>(),
+    ChannelDef::of::<Command>(),
+    ChannelDef::of::<Timing>(),
+    ChannelDef {
+        topic: Log::TOPIC,
+        schema_name: LOG_SCHEMA_NAME,
+        schema: LOG_SCHEMA,
+    },
+];
+
 /// Chunks are closed at least this often: what a killed recorder can lose.
 pub const CHUNK_PERIOD: Duration = Duration::from_millis(250);
 
@@ -78,23 +112,11 @@ impl Recorder {
         let options = write_options(concat!("slipstream ", env!("CARGO_PKG_VERSION")));
         let mut writer = options.create(BufWriter::new(file))?;
         let none = BTreeMap::new();
-        let mut channel =
-            |schema_name: &str, schema: &str, topic: &str| -> Result<u16, RecordError> {
-                let schema_id = writer.add_schema(schema_name, "ros2msg", schema.as_bytes())?;
-                Ok(writer.add_channel(schema_id, topic, "cdr", &none)?)
-            };
-        let channels = [
-            channel(
-                Measurement::SCHEMA_NAME,
-                Measurement::ROS2MSG,
-                Measurement::TOPIC,
-            )?,
-            channel(Truth::SCHEMA_NAME, Truth::ROS2MSG, Truth::TOPIC)?,
-            channel(Estimate::SCHEMA_NAME, Estimate::ROS2MSG, Estimate::TOPIC)?,
-            channel(Command::SCHEMA_NAME, Command::ROS2MSG, Command::TOPIC)?,
-            channel(Timing::SCHEMA_NAME, Timing::ROS2MSG, Timing::TOPIC)?,
-            channel(LOG_SCHEMA_NAME, LOG_SCHEMA, Log::TOPIC)?,
-        ];
+        let mut channels = [0u16; 6];
+        for (id, def) in channels.iter_mut().zip(&CHANNELS) {
+            let schema_id = writer.add_schema(def.schema_name, "ros2msg", def.schema.as_bytes())?;
+            *id = writer.add_channel(schema_id, def.topic, "cdr", &none)?;
+        }
         writer.write_metadata(&Metadata {
             name: "slipstream.run".to_owned(),
             metadata: manifest.clone(),
@@ -408,6 +430,14 @@ pub fn inspect(path: &Path) -> Result<Inspection, InspectError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_channel_definitions_follow_the_topic_order() {
+        let topics: Vec<&str> = CHANNELS.iter().map(|c| c.topic).collect();
+        assert_eq!(topics, TOPICS);
+        assert_eq!(CHANNELS[5].schema_name, "rcl_interfaces/msg/Log");
+        assert!(CHANNELS.iter().all(|c| !c.schema.is_empty()));
+    }
 
     #[test]
     fn a_recording_reads_back_with_its_counts_and_manifest() {

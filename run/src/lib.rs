@@ -2,8 +2,10 @@
 //! and replay: the run's arguments ([`RunSpec`]), the pacing [`Mode`], and the [`Manifest`]
 //! kept in every recording. No IPC here: replay reads recordings without linking iceoryx2.
 
+pub mod live;
 pub mod manifest;
 pub mod spec;
 
+pub use live::{LiveAddress, LiveReport, DEFAULT_LIVE_ADDRESS, DEFAULT_LIVE_RATE_HZ};
 pub use manifest::{sha256_hex, Manifest, ManifestError};
 pub use spec::{ControllerArg, Mode, Overrun, RunSpec, DEFAULT_ESTIMATOR};

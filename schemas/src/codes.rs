@@ -163,6 +163,8 @@ code_enum! {
         Estimator = 2, "estimator",
         Controller = 3, "controller",
         Recorder = 4, "recorder",
+        /// The live view (Foxglove WebSocket bridge).
+        Live = 5, "live",
     }
 }
 

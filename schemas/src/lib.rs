@@ -78,6 +78,12 @@ pub unsafe trait Sample: Copy + Send + Sync + 'static {
     /// `ros2msg` definition of the raw layout, one field a line.
     const ROS2MSG: &'static str;
 
+    /// The tick the sample belongs to.
+    fn tick(&self) -> u64;
+
+    /// Its simulated time [ns].
+    fn t_ns(&self) -> u64;
+
     /// The sample's raw bytes, which are also its CDR payload.
     fn as_bytes(&self) -> &[u8] {
         // SAFETY: the trait's contract: no padding, so every byte is initialised.
@@ -152,6 +158,14 @@ macro_rules! sample {
             const TOPIC: &'static str = $topic;
             const SCHEMA_NAME: &'static str = $schema;
             const ROS2MSG: &'static str = concat!($($ros, " ", stringify!($field), "\n"),+);
+
+            fn tick(&self) -> u64 {
+                self.tick
+            }
+
+            fn t_ns(&self) -> u64 {
+                self.t_ns
+            }
         }
 
         impl Default for $name {

@@ -7,11 +7,11 @@ use serde::Serialize;
 use slipstream_ipc::process::{signal_name, terminate, TERMINATED_EXIT_CODE};
 use slipstream_ipc::{self as ipc, Stack};
 use slipstream_plant::PlantStatus;
-use slipstream_run::{Manifest, Mode, Overrun, RunSpec};
+use slipstream_run::{LiveAddress, LiveReport, Manifest, Mode, Overrun, RunSpec};
 use slipstream_schemas::{Role, TOPICS};
 use slipstream_sim::{RunConfig, RunSummary, TickRecord};
 use std::collections::BTreeMap;
-use std::io::Write;
+use std::io::{BufRead, Write};
 use std::os::unix::process::ExitStatusExt;
 use std::path::PathBuf;
 use std::process::{Child, Command as Process, Stdio};
@@ -47,6 +47,39 @@ pub struct LaunchOptions {
     pub sink: Option<Box<dyn TickSink>>,
     /// Record every channel to this MCAP file.
     pub record: Option<PathBuf>,
+    /// Serve every channel live over the Foxglove WebSocket protocol.
+    pub live: Option<LiveOptions>,
+}
+
+/// The live view of a run (`slipstream run --live`).
+#[derive(Debug, Clone)]
+pub struct LiveOptions {
+    pub address: LiveAddress,
+    /// Samples forwarded per topic and second of wall time (logs are never held back).
+    pub rate_hz: f64,
+}
+
+/// What the live view did over a run.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct LiveSummary {
+    /// The URL clients connected to.
+    pub url: String,
+    pub rate_hz: f64,
+    /// Samples the bridge received per topic.
+    pub received: BTreeMap<String, u64>,
+    /// Samples it handed to its clients per topic.
+    pub forwarded: BTreeMap<String, u64>,
+    /// Samples published that the bridge never received (it fell behind in realtime); empty
+    /// when it died.
+    pub lost: BTreeMap<String, u64>,
+    pub connections: u64,
+    pub peak_clients: u64,
+    /// The bridge's CPU time [s] and its share of the bridge's life (1.0 = one core).
+    pub cpu_s: f64,
+    pub cpu_share: f64,
+    /// How the bridge died, if it did: the run went on without its live view.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub died: Option<String>,
 }
 
 /// Loop-latency percentiles [µs].
@@ -83,6 +116,9 @@ pub struct StackSummary {
     /// Messages recorded per topic.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub recorded: Option<BTreeMap<String, u64>>,
+    /// The live view, if the run had one.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub live: Option<LiveSummary>,
 }
 
 const SERVICES: [Role; 3] = [Role::Plant, Role::Estimator, Role::Controller];
@@ -106,6 +142,35 @@ fn service_binary(role: Role) -> Result<PathBuf> {
     [Some(dir.join(&name)), up].into_iter().flatten().find(|p| p.is_file()).ok_or_else(|| {
         anyhow!("cannot find {name} beside {}: build the whole workspace with `cargo build --release`", exe.display())
     })
+}
+
+/// Checks everything about a live view that can fail before any process starts: the bridge is
+/// built, the rate is a rate, and the address resolves and is free.
+fn check_live(live: &LiveOptions) -> Result<PathBuf> {
+    let binary = service_binary(Role::Live).map_err(|_| {
+        anyhow!(
+            "the live view needs slipstream-live, which the default build leaves out (it brings \
+             Foxglove's SDK and tokio): build it with `cargo build --release -p slipstream-live`"
+        )
+    })?;
+    if !(live.rate_hz.is_finite() && live.rate_hz > 0.0) {
+        bail!(
+            "--live-rate must be a positive number of samples per second, not {}",
+            live.rate_hz
+        );
+    }
+    let addresses = live
+        .address
+        .resolve()
+        .with_context(|| format!("--live {}", live.address))?;
+    std::net::TcpListener::bind(addresses.as_slice()).map_err(|e| {
+        anyhow!(
+            "cannot listen on {} for the live view: {e}; another program (another run with \
+             --live, a Foxglove bridge) may hold it: pick another with --live HOST:PORT",
+            live.address
+        )
+    })?;
+    Ok(binary)
 }
 
 fn describe(status: std::process::ExitStatus) -> String {
@@ -212,12 +277,43 @@ fn spawn_recorder(
     Ok(child)
 }
 
+/// Starts the live bridge and waits until it listens and has subscribed to every channel.
+fn spawn_live(
+    binary: &std::path::Path,
+    live: &LiveOptions,
+    namespace: &str,
+    start_epoch_ns: u64,
+) -> Result<(Child, std::io::BufReader<std::process::ChildStdout>)> {
+    let mut child = child_process(binary)
+        .args(["--namespace", namespace])
+        .args(["--bind", &live.address.to_string()])
+        .args(["--rate", &live.rate_hz.to_string()])
+        .args(["--start-epoch-ns", &start_epoch_ns.to_string()])
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .spawn()
+        .with_context(|| format!("cannot start {}", binary.display()))?;
+    let mut out = std::io::BufReader::new(child.stdout.take().context("the bridge's stdout")?);
+    let mut line = String::new();
+    let read = out.read_line(&mut line);
+    if read.is_err() || !line.starts_with("listening on ") {
+        let _ = child.kill();
+        let status = child.wait()?;
+        bail!(
+            "slipstream-live {} before it listened on {}",
+            describe(status),
+            live.address
+        );
+    }
+    Ok((child, out))
+}
+
 /// Starts the plant, estimator and controller; on a failure, stops those already started.
 fn spawn_services(
     spec: &RunSpec,
     (mode, overrun): (Mode, Overrun),
     namespace: &str,
-    observers: usize,
+    (observers, pollers): (usize, usize),
     binaries: &[PathBuf],
     children: &mut Vec<(Role, Child)>,
 ) -> Result<()> {
@@ -227,6 +323,7 @@ fn spawn_services(
             .args(["--namespace", namespace, "--mode", mode.name()])
             .args(["--overrun", overrun.name()])
             .args(["--observers", &observers.to_string()])
+            .args(["--pollers", &pollers.to_string()])
             .stdin(Stdio::null())
             .spawn()
             .with_context(|| format!("cannot start {}", binary.display()));
@@ -242,19 +339,29 @@ fn spawn_services(
 }
 
 /// Watches the children until the plant finishes the run, one of them dies, or the launcher
-/// is asked to stop.
-fn supervise(supervisor: &Stack, children: &mut [(Role, Child)]) -> Result<(), LaunchError> {
+/// is asked to stop. The live bridge is the exception: the run goes on without its live view,
+/// and `live_died` says how it ended.
+fn supervise(
+    supervisor: &Stack,
+    children: &mut Vec<(Role, Child)>,
+    live_died: &mut Option<String>,
+) -> Result<(), LaunchError> {
     loop {
         std::thread::sleep(WATCH);
         if supervisor.termination_requested() {
             return Err(LaunchError::Interrupted);
         }
-        for (role, child) in children.iter_mut() {
+        let mut lost_live = None;
+        for (i, (role, child)) in children.iter_mut().enumerate() {
             // A child whose status cannot be read is taken as still running; the next look
             // or its death will tell.
             if let Ok(Some(status)) = child.try_wait() {
                 if *role == Role::Plant && status.success() {
                     return Ok(());
+                }
+                if *role == Role::Live {
+                    lost_live = Some((i, format!("slipstream-live (pid {}) {}", child.id(), describe(status))));
+                    break;
                 }
                 return Err(LaunchError::ServiceDied {
                     role: *role,
@@ -262,6 +369,13 @@ fn supervise(supervisor: &Stack, children: &mut [(Role, Child)]) -> Result<(), L
                     how: describe(status),
                 });
             }
+        }
+        if let Some((i, how)) = lost_live {
+            children.remove(i);
+            // Its subscribers go with its node, so no publisher waits on its full queues.
+            remove_dead_nodes();
+            eprintln!("WARNING: {how}; the run goes on without its live view");
+            *live_died = Some(how);
         }
     }
 }
@@ -334,7 +448,45 @@ fn summarise(
         recording: record.map(|p| p.display().to_string()),
         published,
         recorded,
+        live: None,
     })
+}
+
+/// The live view's summary: what the bridge reported (nothing, if it died) against what was
+/// published.
+fn live_summary(
+    live: &LiveOptions,
+    report: Option<LiveReport>,
+    died: Option<String>,
+    published: &BTreeMap<String, u64>,
+) -> LiveSummary {
+    // Without a report (the bridge died) nobody knows what it had received: nothing is counted.
+    let lost = report.as_ref().map_or_else(BTreeMap::new, |report| {
+        published
+            .iter()
+            .map(|(topic, n)| {
+                let got = report.received.get(topic).copied().unwrap_or(0);
+                (topic.clone(), n.saturating_sub(got))
+            })
+            .collect()
+    });
+    let report = report.unwrap_or_default();
+    LiveSummary {
+        url: live.address.url(),
+        rate_hz: live.rate_hz,
+        received: report.received,
+        forwarded: report.forwarded,
+        lost,
+        connections: report.connections,
+        peak_clients: report.peak_clients,
+        cpu_s: report.cpu_s,
+        cpu_share: if report.wall_s > 0.0 {
+            report.cpu_s / report.wall_s
+        } else {
+            0.0
+        },
+        died,
+    }
 }
 
 /// Launches the run and returns its summary once the plant has stopped. A run that was
@@ -353,6 +505,7 @@ pub fn launch(spec: &RunSpec, options: LaunchOptions) -> Result<StackSummary> {
         .as_ref()
         .map(|_| service_binary(Role::Recorder))
         .transpose()?;
+    let live_binary = options.live.as_ref().map(check_live).transpose()?;
     ipc::cleanup_dead_nodes();
 
     let start_epoch_ns = std::time::SystemTime::now()
@@ -373,6 +526,7 @@ pub fn launch(spec: &RunSpec, options: LaunchOptions) -> Result<StackSummary> {
     ready_rx.recv().context("observer thread")??;
 
     let observers = if options.record.is_some() { 2 } else { 1 };
+    let pollers = usize::from(options.live.is_some());
     let mut children: Vec<(Role, Child)> = Vec::new();
     if let (Some(out), Some(binary)) = (&options.record, &recorder_binary) {
         let manifest = Manifest::new(spec, &config, options.mode, start_epoch_ns);
@@ -381,29 +535,49 @@ pub fn launch(spec: &RunSpec, options: LaunchOptions) -> Result<StackSummary> {
             spawn_recorder(binary, out, &namespace, &manifest)?,
         ));
     }
+    let mut live_out = None;
+    if let (Some(live), Some(binary)) = (&options.live, &live_binary) {
+        match spawn_live(binary, live, &namespace, start_epoch_ns) {
+            Ok((child, out)) => {
+                let url = live.address.url();
+                eprintln!("live view on {url}: in Foxglove, Open connection → Foxglove WebSocket → {url}");
+                children.push((Role::Live, child));
+                live_out = Some(out);
+            }
+            Err(e) => {
+                stop_all(&mut children);
+                return Err(e);
+            }
+        }
+    }
     spawn_services(
         spec,
         (options.mode, options.overrun),
         &namespace,
-        observers,
+        (observers, pollers),
         &binaries,
         &mut children,
     )?;
 
-    let outcome = supervise(&supervisor, &mut children);
+    let mut live_died = None;
+    let outcome = supervise(&supervisor, &mut children, &mut live_died);
     // A dead service's shared memory goes while the others still hold their ends of it.
     let mut cleaned = if outcome.is_err() {
         ipc::cleanup_dead_nodes().removed
     } else {
         0
     };
-    // The services first, then the recorder, which drains what they published and finishes.
-    let recorder = children
-        .iter()
-        .position(|(r, _)| *r == Role::Recorder)
-        .map(|i| children.remove(i));
+    // The services first, then the observers, which drain what they published and finish.
+    let mut take = |role| {
+        children
+            .iter()
+            .position(|(r, _)| *r == role)
+            .map(|i| children.remove(i))
+    };
+    let (recorder, bridge) = (take(Role::Recorder), take(Role::Live));
     stop_all(&mut children);
     let recorded = recorder.map(finish_recording);
+    let live_report = bridge.zip(live_out).map(finish_live);
     done.store(true, Ordering::Release);
     let observed = observer
         .join()
@@ -419,17 +593,30 @@ pub fn launch(spec: &RunSpec, options: LaunchOptions) -> Result<StackSummary> {
             e
         });
     }
-    summarise(
+    let mut summary = summarise(
         &config,
         options.mode,
         options.record.as_deref(),
         observed?,
         recorded.transpose()?,
-    )
+    )?;
+    if let Some(live) = &options.live {
+        let report = match live_report {
+            Some(Ok(report)) => Some(report),
+            Some(Err(e)) => {
+                eprintln!("WARNING: the live view did not end cleanly: {e:#}");
+                live_died.get_or_insert_with(|| format!("{e:#}"));
+                None
+            }
+            None => None,
+        };
+        summary.live = Some(live_summary(live, report, live_died, &summary.published));
+    }
+    Ok(summary)
 }
 
-/// Asks the recorder to finish (SIGTERM) and reads the counts it prints.
-fn finish_recording((_, mut child): (Role, Child)) -> Result<BTreeMap<String, u64>> {
+/// Asks an observer process to finish (SIGTERM), waiting up to 20 s for it to drain.
+fn finish_observer(child: &mut Child) -> Result<std::process::ExitStatus> {
     if child.try_wait()?.is_none() {
         terminate(child.id());
     }
@@ -441,12 +628,33 @@ fn finish_recording((_, mut child): (Role, Child)) -> Result<BTreeMap<String, u6
         }
         std::thread::sleep(Duration::from_millis(5));
     }
-    let out = child.wait_with_output()?;
-    if !out.status.success() {
+    Ok(child.wait()?)
+}
+
+/// Asks the recorder to finish and reads the counts it prints.
+fn finish_recording((_, mut child): (Role, Child)) -> Result<BTreeMap<String, u64>> {
+    let mut stdout = child.stdout.take().context("the recorder's stdout")?;
+    let status = finish_observer(&mut child)?;
+    if !status.success() {
         bail!(
             "slipstream-recorder {}; the recording may be cut short",
-            describe(out.status)
+            describe(status)
         );
     }
-    serde_json::from_slice(&out.stdout).context("reading the recorder's counts")
+    let mut out = Vec::new();
+    std::io::Read::read_to_end(&mut stdout, &mut out)?;
+    serde_json::from_slice(&out).context("reading the recorder's counts")
+}
+
+/// Asks the live bridge to finish and reads the report it prints after its ready line.
+fn finish_live(
+    ((_, mut child), mut stdout): ((Role, Child), std::io::BufReader<std::process::ChildStdout>),
+) -> Result<LiveReport> {
+    let status = finish_observer(&mut child)?;
+    if !status.success() {
+        bail!("slipstream-live {}", describe(status));
+    }
+    let mut line = String::new();
+    stdout.read_line(&mut line)?;
+    serde_json::from_str(&line).context("reading the live bridge's report")
 }

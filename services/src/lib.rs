@@ -8,6 +8,8 @@ pub mod launcher;
 mod observe;
 pub mod roles;
 
-pub use launcher::{launch, LaunchError, LaunchOptions, StackSummary, TickSink};
+pub use launcher::{
+    launch, LaunchError, LaunchOptions, LiveOptions, LiveSummary, StackSummary, TickSink,
+};
 pub use observe::{MissCauses, OverrunEvent, COMPUTE_BUDGET_NS, WAIT_BUDGET_NS};
 pub use slipstream_run::{Mode, Overrun, RunSpec};

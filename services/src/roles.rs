@@ -30,6 +30,9 @@ pub struct ServiceArgs {
     /// Processes that read every channel (the launcher's observer, the recorder).
     #[arg(long, default_value_t = 1)]
     pub observers: usize,
+    /// Processes that read every channel at their own pace without wake-ups (the live view).
+    #[arg(long, default_value_t = 0)]
+    pub pollers: usize,
 }
 
 impl ServiceArgs {
@@ -90,8 +93,9 @@ fn at_least(peers: (usize, usize), min: (usize, usize)) -> bool {
 }
 
 /// Waits until every peer of the plant listens: a sample nobody reads yet would be lost.
-fn wait_for_peers(stack: &Stack, observers: usize) -> Result<()> {
-    let o = observers;
+/// `observers` read every channel and take wake-ups; `pollers` only read.
+fn wait_for_peers(stack: &Stack, observers: usize, pollers: usize) -> Result<()> {
+    let (w, o) = (observers, observers + pollers);
     let started = Instant::now();
     loop {
         // Observers (the launcher, the recorder) read every channel.
@@ -103,12 +107,12 @@ fn wait_for_peers(stack: &Stack, observers: usize) -> Result<()> {
             && stack.peers::<Log>()?.1 >= o
             && stack.listeners(Wake::Estimator)? >= 1
             && stack.listeners(Wake::Controller)? >= 1
-            && stack.listeners(Wake::Observer)? >= o;
+            && stack.listeners(Wake::Observer)? >= w;
         if ready {
             return Ok(());
         }
         if started.elapsed() > STARTUP || stack.termination_requested() {
-            bail!("the estimator, controller, observer and recorder did not all connect within {STARTUP:?}");
+            bail!("the estimator, controller and observers (launcher, recorder, live view) did not all connect within {STARTUP:?}");
         }
         std::thread::sleep(Duration::from_millis(1));
     }
@@ -219,7 +223,7 @@ pub fn plant(args: &ServiceArgs) -> Result<()> {
     let wake_me = Waiter::new(&listener, &waitset)?;
     let ports = PlantPorts::open(&stack)?;
     let mut plant = Plant::new(config.scenario.plant_config(config.seed()))?;
-    wait_for_peers(&stack, args.observers)?;
+    wait_for_peers(&stack, args.observers, args.pollers)?;
 
     let realtime = args.mode == Mode::Realtime;
     if realtime {

@@ -1,0 +1,211 @@
+//! The live bridge: reads every channel of a running stack and serves it over the Foxglove
+//! WebSocket protocol, with the schemas and encoding of the recordings, so the shipped Foxglove
+//! layout works on a live run as on a file. It only observes: it polls at its own pace, never
+//! wakes with the loop, and a slow client loses messages in its own outbox (the server drops
+//! the oldest) without the stack waiting. On SIGTERM it drains, stops and prints its counts.
+
+use anyhow::{Context as _, Result};
+use clap::Parser;
+use foxglove::websocket::{Capability, ServerListener};
+use foxglove::{Context, PartialMetadata, RawChannel, Schema, WebSocketServer};
+use slipstream_ipc::{self as ipc, Stack, Sub};
+use slipstream_live::Pace;
+use slipstream_recorder::{log_cdr, CHANNELS};
+use slipstream_run::{LiveAddress, LiveReport};
+use slipstream_schemas::{Log, Sample as _, TOPICS};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+#[derive(Parser)]
+struct Args {
+    /// Namespace of the run's iceoryx2 services.
+    #[arg(long)]
+    namespace: String,
+    /// Where to listen, HOST:PORT.
+    #[arg(long)]
+    bind: LiveAddress,
+    /// Samples forwarded per topic and second (logs are never held back).
+    #[arg(long)]
+    rate: f64,
+    /// The run's start, Unix epoch ns (log time = start + simulated time, as in recordings).
+    #[arg(long)]
+    start_epoch_ns: u64,
+}
+
+/// Pause between drains: 2 samples a topic in realtime, a few dozen in lockstep, far inside
+/// the subscribers' queues.
+const POLL: Duration = Duration::from_millis(2);
+
+/// How long the server stays up after the last drain, for the clients to get what is queued.
+const LINGER: Duration = Duration::from_millis(200);
+
+/// Counts the clients that come and go.
+#[derive(Default)]
+struct Clients {
+    now: AtomicU64,
+    peak: AtomicU64,
+    connections: AtomicU64,
+}
+
+impl ServerListener for Clients {
+    fn on_client_connect(&self) {
+        self.connections.fetch_add(1, Ordering::Relaxed);
+        let now = self.now.fetch_add(1, Ordering::Relaxed) + 1;
+        self.peak.fetch_max(now, Ordering::Relaxed);
+    }
+
+    fn on_client_disconnect(&self) {
+        self.now.fetch_sub(1, Ordering::Relaxed);
+    }
+}
+
+/// One channel's way out: its Foxglove channel, its pace, and its counts.
+struct Relay {
+    channel: Arc<RawChannel>,
+    pace: Pace,
+    received: u64,
+    forwarded: u64,
+}
+
+impl Relay {
+    /// Takes a sample published at simulated time `t_ns`; forwards it (encoded by `encode`) if
+    /// its pace allows and a client listens. Returns whether it went out.
+    fn offer(&mut self, now: Instant, log_time: u64, encode: impl FnOnce(&mut Vec<u8>)) -> bool {
+        self.received += 1;
+        if !self.pace.admit(now) || !self.channel.has_sinks() {
+            return false;
+        }
+        let mut message = Vec::with_capacity(256);
+        encode(&mut message);
+        self.channel
+            .log_with_meta(&message, PartialMetadata::with_log_time(log_time));
+        self.forwarded += 1;
+        true
+    }
+}
+
+fn drain<T: ipc::Topic>(
+    sub: &Sub<T>,
+    relay: &mut Relay,
+    start_epoch_ns: u64,
+    mut on_forward: impl FnMut(u64),
+) -> Result<bool> {
+    let mut any = false;
+    let now = Instant::now();
+    while let Some(s) = sub.receive()? {
+        any = true;
+        let t_ns = s.payload().t_ns();
+        if relay.offer(now, start_epoch_ns + t_ns, |out| s.payload().write_cdr(out)) {
+            on_forward(t_ns);
+        }
+    }
+    Ok(any)
+}
+
+fn run(args: &Args) -> Result<LiveReport> {
+    anyhow::ensure!(
+        args.rate.is_finite() && args.rate > 0.0,
+        "--rate must be a positive number of samples per second, not {}",
+        args.rate
+    );
+    let born = Instant::now();
+    let context = Context::new();
+    let mut relays = Vec::with_capacity(CHANNELS.len());
+    for def in &CHANNELS {
+        let channel = context
+            .channel_builder(def.topic)
+            .message_encoding("cdr")
+            .schema(Schema::new(def.schema_name, "ros2msg", def.schema.as_bytes()))
+            .build_raw()
+            .with_context(|| format!("cannot create the live channel {}", def.topic))?;
+        // Logs are rare and each one matters: never held back.
+        let pace = if def.topic == Log::TOPIC {
+            Pace::unlimited()
+        } else {
+            Pace::per_second(args.rate)
+        };
+        relays.push(Relay {
+            channel,
+            pace,
+            received: 0,
+            forwarded: 0,
+        });
+    }
+    let clients = Arc::new(Clients::default());
+    let server = WebSocketServer::new()
+        .context(&context)
+        .name("slipstream")
+        .bind(args.bind.host.clone(), args.bind.port)
+        .capabilities([Capability::Time])
+        .listener(clients.clone())
+        .start_blocking()
+        .with_context(|| format!("cannot listen on {}", args.bind))?;
+
+    let stack = Stack::supervised(&args.namespace, "live")?;
+    let (m, t, e, c, ti, l) = stack.subscribe_all()?;
+    // Ready: the launcher starts the services once it reads this line.
+    println!("listening on {}", args.bind.url());
+    let start = args.start_epoch_ns;
+    let [rm, rt, re, rc, rti, rl] = relays.as_mut_slice() else {
+        unreachable!("one relay per channel");
+    };
+    loop {
+        let finishing = stack.termination_requested();
+        loop {
+            let mut any = drain(&m, rm, start, |_| ())?;
+            // The run's simulated time goes out with the truth.
+            any |= drain(&t, rt, start, |t_ns| server.broadcast_time(start + t_ns))?;
+            any |= drain(&e, re, start, |_| ())?;
+            any |= drain(&c, rc, start, |_| ())?;
+            any |= drain(&ti, rti, start, |_| ())?;
+            let now = Instant::now();
+            while let Some(s) = l.receive()? {
+                any = true;
+                let log = *s.payload();
+                rl.offer(now, start + log.t_ns, |out| log_cdr(&log, start, out));
+            }
+            if !any {
+                break;
+            }
+        }
+        if finishing {
+            break;
+        }
+        std::thread::sleep(POLL);
+    }
+    // The last samples (the run's end, its last log line) are still in the clients' outboxes.
+    std::thread::sleep(LINGER);
+    server.stop().wait_blocking();
+    let counts = |f: fn(&Relay) -> u64| {
+        TOPICS
+            .iter()
+            .map(|t| t.to_string())
+            .zip(relays.iter().map(f))
+            .collect()
+    };
+    Ok(LiveReport {
+        received: counts(|r| r.received),
+        forwarded: counts(|r| r.forwarded),
+        connections: clients.connections.load(Ordering::Relaxed),
+        peak_clients: clients.peak.load(Ordering::Relaxed),
+        cpu_s: ipc::process::cpu_time().as_secs_f64(),
+        wall_s: born.elapsed().as_secs_f64(),
+    })
+}
+
+fn main() -> std::process::ExitCode {
+    ipc::process::die_with_parent();
+    ipc::quiet();
+    let args = Args::parse();
+    match run(&args) {
+        Ok(report) => {
+            println!("{}", serde_json::to_string(&report).unwrap_or_default());
+            std::process::ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("slipstream-live: error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
