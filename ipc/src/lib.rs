@@ -34,8 +34,6 @@ pub enum Wake {
     Plant,
     Estimator,
     Controller,
-    /// The launcher's observer, which assembles the summary.
-    Observer,
 }
 
 impl Wake {
@@ -44,7 +42,6 @@ impl Wake {
             Self::Plant => "plant",
             Self::Estimator => "estimator",
             Self::Controller => "controller",
-            Self::Observer => "observer",
         }
     }
 }

@@ -1,7 +1,7 @@
 //! The live bridge: reads every channel of a running stack and serves it over the Foxglove
 //! WebSocket protocol, with the schemas and encoding of the recordings, so the shipped Foxglove
-//! layout works on a live run as on a file. It only observes: it polls at its own pace, never
-//! wakes with the loop, and a slow client loses messages in its own outbox (the server drops
+//! layout works on a live run as on a file. It only observes: like every observer it drains at
+//! its own pace and nothing wakes it, and a slow client loses messages in its own outbox (the server drops
 //! the oldest) without the stack waiting. On SIGTERM it drains, stops and prints its counts.
 
 use anyhow::{Context as _, Result};

@@ -3,7 +3,7 @@
 
 use anyhow::{Context, Result};
 use clap::Parser;
-use slipstream_ipc::{self as ipc, Stack, Wake};
+use slipstream_ipc::{self as ipc, Stack};
 use slipstream_recorder::{Recorder, TOPICS};
 use slipstream_run::Manifest;
 use std::collections::BTreeMap;
@@ -38,9 +38,6 @@ fn run(args: &Args) -> Result<[u64; 6]> {
         .context("reading the run manifest (JSON) on stdin")?;
     let mut recorder = Recorder::create(&args.out, &manifest.to_metadata(), args.start_epoch_ns)?;
     let stack = Stack::supervised(&args.namespace, "recorder")?;
-    let listener = stack.listener(Wake::Observer)?;
-    let waitset = ipc::wait_set()?;
-    let wake = ipc::Waiter::new(&listener, &waitset)?;
     let (m, t, e, c, ti, l) = stack.subscribe_all()?;
     loop {
         // A termination request is honoured only after a full drain, so nothing queued is lost.
@@ -78,11 +75,11 @@ fn run(args: &Args) -> Result<[u64; 6]> {
         if finishing {
             return Ok(recorder.finish()?);
         }
-        // Batch: the recorder is not on the real-time path, and waking once per tick would
-        // take a core's share from the three processes that are. 2 ms is 60 ticks at full
-        // lockstep speed, well inside the 256-sample queues.
+        // Batch: the recorder is not on the real-time path, and nothing wakes it: a wake-up a
+        // tick would cost the loop a system call in two of its processes and take a core's
+        // share from them. 2 ms is ~50 ticks at full lockstep speed, well inside the
+        // 256-sample queues.
         std::thread::sleep(BATCH);
-        wake.wait(Duration::ZERO, Duration::from_millis(20))?;
     }
 }
 

@@ -313,7 +313,7 @@ fn spawn_services(
     spec: &RunSpec,
     (mode, overrun): (Mode, Overrun),
     namespace: &str,
-    (observers, pollers): (usize, usize),
+    observers: usize,
     binaries: &[PathBuf],
     children: &mut Vec<(Role, Child)>,
 ) -> Result<()> {
@@ -323,7 +323,6 @@ fn spawn_services(
             .args(["--namespace", namespace, "--mode", mode.name()])
             .args(["--overrun", overrun.name()])
             .args(["--observers", &observers.to_string()])
-            .args(["--pollers", &pollers.to_string()])
             .stdin(Stdio::null())
             .spawn()
             .with_context(|| format!("cannot start {}", binary.display()));
@@ -525,8 +524,8 @@ pub fn launch(spec: &RunSpec, options: LaunchOptions) -> Result<StackSummary> {
     };
     ready_rx.recv().context("observer thread")??;
 
-    let observers = if options.record.is_some() { 2 } else { 1 };
-    let pollers = usize::from(options.live.is_some());
+    // The launcher's observer, the recorder, the live view.
+    let observers = 1 + usize::from(options.record.is_some()) + usize::from(options.live.is_some());
     let mut children: Vec<(Role, Child)> = Vec::new();
     if let (Some(out), Some(binary)) = (&options.record, &recorder_binary) {
         let manifest = Manifest::new(spec, &config, options.mode, start_epoch_ns);
@@ -554,7 +553,7 @@ pub fn launch(spec: &RunSpec, options: LaunchOptions) -> Result<StackSummary> {
         spec,
         (options.mode, options.overrun),
         &namespace,
-        (observers, pollers),
+        observers,
         &binaries,
         &mut children,
     )?;

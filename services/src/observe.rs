@@ -3,7 +3,7 @@
 
 use crate::launcher::TickSink;
 use anyhow::{anyhow, Result};
-use slipstream_ipc::{self as ipc, AllChannels, Stack, Wake};
+use slipstream_ipc::{self as ipc, AllChannels, Stack};
 use slipstream_schemas::{Command, Estimate, Measurement, Timing, Truth};
 use slipstream_sim::{SummaryBuilder, TickRecord};
 use std::collections::VecDeque;
@@ -310,12 +310,10 @@ pub(crate) fn observe(
 ) -> Result<Observed> {
     let setup = || -> Result<_> {
         let stack = Stack::new(&namespace, "observer")?;
-        let listener = stack.listener(Wake::Observer)?;
         let channels = stack.subscribe_all()?;
-        let waitset = ipc::wait_set()?;
-        Ok((stack, listener, waitset, channels))
+        Ok((stack, channels))
     };
-    let (_stack, listener, waitset, channels) = match setup() {
+    let (_stack, channels) = match setup() {
         Ok(parts) => {
             let _ = ready.send(Ok(()));
             parts
@@ -325,7 +323,6 @@ pub(crate) fn observe(
             return Err(e);
         }
     };
-    let wake = ipc::Waiter::new(&listener, &waitset)?;
     let mut pending = Pending::default();
     let mut observed = Observed::default();
     loop {
@@ -351,10 +348,9 @@ pub(crate) fn observe(
             }
             return Ok(observed);
         }
-        // Batch, as the recorder does: the observer is off the real-time path, and a wake-up
-        // per tick would take the services' share of the two cores.
+        // Batch, as the recorder does: the observer is off the real-time path, and nothing
+        // wakes it (a wake-up a tick would cost the loop's processes a system call each).
         std::thread::sleep(Duration::from_millis(2));
-        wake.wait(Duration::ZERO, Duration::from_millis(20))?;
     }
 }
 

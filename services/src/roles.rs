@@ -27,12 +27,11 @@ pub struct ServiceArgs {
     /// What the realtime plant does after a stall.
     #[arg(long, value_enum, default_value = "skip")]
     pub overrun: Overrun,
-    /// Processes that read every channel (the launcher's observer, the recorder).
+    /// Processes that read every channel at their own pace (the launcher's observer, the
+    /// recorder, the live view). Nothing wakes them: they drain every few milliseconds, so no
+    /// process of the loop spends a system call a tick on them.
     #[arg(long, default_value_t = 1)]
     pub observers: usize,
-    /// Processes that read every channel at their own pace without wake-ups (the live view).
-    #[arg(long, default_value_t = 0)]
-    pub pollers: usize,
 }
 
 impl ServiceArgs {
@@ -51,6 +50,7 @@ fn spin(mode: Mode) -> Duration {
         Mode::Realtime => Duration::from_micros(20),
     }
 }
+
 /// Block this long before checking for a termination request.
 const IDLE: Duration = Duration::from_millis(50);
 /// Peers must have connected within this.
@@ -93,9 +93,8 @@ fn at_least(peers: (usize, usize), min: (usize, usize)) -> bool {
 }
 
 /// Waits until every peer of the plant listens: a sample nobody reads yet would be lost.
-/// `observers` read every channel and take wake-ups; `pollers` only read.
-fn wait_for_peers(stack: &Stack, observers: usize, pollers: usize) -> Result<()> {
-    let (w, o) = (observers, observers + pollers);
+fn wait_for_peers(stack: &Stack, observers: usize) -> Result<()> {
+    let o = observers;
     let started = Instant::now();
     loop {
         // Observers (the launcher, the recorder) read every channel.
@@ -106,8 +105,7 @@ fn wait_for_peers(stack: &Stack, observers: usize, pollers: usize) -> Result<()>
             && stack.peers::<Timing>()?.1 >= o
             && stack.peers::<Log>()?.1 >= o
             && stack.listeners(Wake::Estimator)? >= 1
-            && stack.listeners(Wake::Controller)? >= 1
-            && stack.listeners(Wake::Observer)? >= w;
+            && stack.listeners(Wake::Controller)? >= 1;
         if ready {
             return Ok(());
         }
@@ -127,7 +125,6 @@ struct PlantPorts {
     logs: Pub<Log>,
     wake_estimator: ipc::Notify,
     wake_controller: ipc::Notify,
-    wake_observer: ipc::Notify,
 }
 
 impl PlantPorts {
@@ -140,7 +137,6 @@ impl PlantPorts {
             logs: stack.publisher::<Log>()?,
             wake_estimator: stack.notifier(Wake::Estimator)?,
             wake_controller: stack.notifier(Wake::Controller)?,
-            wake_observer: stack.notifier(Wake::Observer)?,
         })
     }
 
@@ -196,7 +192,6 @@ impl PlantPorts {
         self.truths
             .send_copy(last.truth)
             .context("publishing truth")?;
-        self.wake_observer.notify().context("waking the observer")?;
         let how = if status == PlantStatus::Stopped {
             "stopped"
         } else {
@@ -223,7 +218,7 @@ pub fn plant(args: &ServiceArgs) -> Result<()> {
     let wake_me = Waiter::new(&listener, &waitset)?;
     let ports = PlantPorts::open(&stack)?;
     let mut plant = Plant::new(config.scenario.plant_config(config.seed()))?;
-    wait_for_peers(&stack, args.observers, args.pollers)?;
+    wait_for_peers(&stack, args.observers)?;
 
     let realtime = args.mode == Mode::Realtime;
     if realtime {
@@ -270,10 +265,6 @@ pub fn plant(args: &ServiceArgs) -> Result<()> {
             .timings
             .send_copy(timing)
             .context("publishing timing")?;
-        ports
-            .wake_observer
-            .notify()
-            .context("waking the observer")?;
 
         let mut status = plant.advance(torque_nm);
         if realtime && status == PlantStatus::Running {
@@ -496,7 +487,6 @@ pub fn controller(args: &ServiceArgs) -> Result<()> {
     let commands = stack.publisher::<Command>()?;
     let logs = stack.publisher::<Log>()?;
     let wake_plant = stack.notifier(Wake::Plant)?;
-    let wake_observer = stack.notifier(Wake::Observer)?;
     let realtime = args.mode == Mode::Realtime;
     let mut loops: u32 = 0;
     if realtime {
@@ -543,7 +533,6 @@ pub fn controller(args: &ServiceArgs) -> Result<()> {
                 .send_copy(output.command)
                 .context("publishing the command")?;
             wake_plant.notify().context("waking the plant")?;
-            wake_observer.notify().context("waking the observer")?;
             if let Some(event) = output.event {
                 report_event(&logs, m.tick, event);
             }
