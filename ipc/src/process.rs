@@ -113,6 +113,28 @@ pub fn cpu_time() -> std::time::Duration {
     })
 }
 
+/// Pins the calling thread to the cores `SLIPSTREAM_AFFINITY` names for `role`
+/// (`plant=0,estimator=1,controller=0,observers=1`), if it names any.
+pub fn pin_from_env(role: &str) {
+    let Ok(spec) = std::env::var("SLIPSTREAM_AFFINITY") else {
+        return;
+    };
+    let mut set = nix::sched::CpuSet::new();
+    let mut any = false;
+    for entry in spec.split(',') {
+        if let Some((r, cores)) = entry.split_once('=') {
+            if r == role {
+                for core in cores.split('+').filter_map(|c| c.parse().ok()) {
+                    any |= set.set(core).is_ok();
+                }
+            }
+        }
+    }
+    if any {
+        let _ = nix::sched::sched_setaffinity(Pid::from_raw(0), &set);
+    }
+}
+
 /// Asks a child to stop (SIGTERM); one that has already gone is not an error.
 pub fn terminate(pid: u32) {
     if let Ok(pid) = i32::try_from(pid) {

@@ -66,7 +66,7 @@ pub fn write_options(library: &str) -> WriteOptions {
     WriteOptions::new()
         .profile("ros2")
         .library(library)
-        .compression(Some(Compression::Zstd))
+        .compression(if std::env::var_os("SLIPSTREAM_RAW").is_some() { None } else { Some(Compression::Zstd) })
         .compression_level(1)
         .compression_threads(0)
         .chunk_size(Some(4 << 20))

@@ -79,7 +79,7 @@ fn run(args: &Args) -> Result<[u64; 6]> {
         // tick would cost the loop a system call in two of its processes and take a core's
         // share from them. 2 ms is ~50 ticks at full lockstep speed, well inside the
         // 256-sample queues.
-        std::thread::sleep(BATCH);
+        std::thread::sleep(std::env::var("SLIPSTREAM_BATCH_MS").ok().and_then(|v| v.parse().ok()).map_or(BATCH, Duration::from_millis));
     }
 }
 
@@ -87,6 +87,7 @@ fn main() -> std::process::ExitCode {
     ipc::process::die_with_parent();
     ipc::quiet();
     let args = Args::parse();
+    ipc::process::pin_from_env("observers");
     match run(&args) {
         Ok(counts) => {
             let counts: BTreeMap<&str, u64> = TOPICS.iter().copied().zip(counts).collect();

@@ -308,6 +308,7 @@ pub(crate) fn observe(
     done: Arc<AtomicBool>,
     mut sink: Option<Box<dyn TickSink>>,
 ) -> Result<Observed> {
+    ipc::process::pin_from_env("observers");
     let setup = || -> Result<_> {
         let stack = Stack::new(&namespace, "observer")?;
         let channels = stack.subscribe_all()?;

@@ -45,6 +45,9 @@ impl ServiceArgs {
 /// usually still awake when its next input comes. In realtime the processes run at SCHED_FIFO
 /// and idle most of each millisecond, so they spin briefly and leave the cores to the others.
 fn spin(mode: Mode) -> Duration {
+    if let Some(us) = std::env::var("SLIPSTREAM_SPIN_US").ok().and_then(|v| v.parse().ok()) {
+        return Duration::from_micros(us);
+    }
     match mode {
         Mode::Lockstep => Duration::from_micros(100),
         Mode::Realtime => Duration::from_micros(20),
@@ -564,6 +567,7 @@ pub fn main(role: Role) -> std::process::ExitCode {
     ipc::process::die_with_parent();
     ipc::quiet();
     let args = ServiceArgs::parse();
+    ipc::process::pin_from_env(role.name());
     let result = match role {
         Role::Plant => plant(&args),
         Role::Estimator => estimator(&args),
