@@ -186,10 +186,13 @@ fn run_stack(args: RunArgs) -> Result<()> {
         overrun: args.overrun,
         sink,
         record,
-        live: args.live.clone().map(|address| slipstream_services::LiveOptions {
-            address,
-            rate_hz: args.live_rate,
-        }),
+        live: args
+            .live
+            .clone()
+            .map(|address| slipstream_services::LiveOptions {
+                address,
+                rate_hz: args.live_rate,
+            }),
     };
     let summary = slipstream_services::launch(spec, options)?;
     if args.sim.json {

@@ -61,10 +61,13 @@ fn only_the_live_bridge_links_foxglove_and_the_default_build_leaves_it_out() {
     // No TLS stack: the SDK's default features are off.
     let live = tree("slipstream-live", &[]);
     for tls in ["rustls", "aws-lc-rs", "tokio-rustls"] {
-        assert!(!live.iter().any(|c| c == tls), "slipstream-live links {tls}");
+        assert!(
+            !live.iter().any(|c| c == tls),
+            "slipstream-live links {tls}"
+        );
     }
-    let manifest = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/Cargo.toml"))
-        .unwrap();
+    let manifest =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/Cargo.toml")).unwrap();
     let members = manifest
         .split("default-members = [")
         .nth(1)

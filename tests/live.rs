@@ -35,7 +35,14 @@ fn assert_same_run(run: &serde_json::Value, sim: &serde_json::Value) {
 fn lockstep_with_a_live_view_equals_sim_and_the_bridge_receives_everything() {
     let address = format!("127.0.0.1:{}", free_port());
     let run = slipstream(&[
-        "run", "--scenario", "dws", "--estimator", "kal", "--no-record", "--live", &address,
+        "run",
+        "--scenario",
+        "dws",
+        "--estimator",
+        "kal",
+        "--no-record",
+        "--live",
+        &address,
         "--json",
     ]);
     assert!(
@@ -44,7 +51,12 @@ fn lockstep_with_a_live_view_equals_sim_and_the_bridge_receives_everything() {
         String::from_utf8_lossy(&run.stderr)
     );
     let sim = json(&slipstream(&[
-        "sim", "--scenario", "dws", "--estimator", "kal", "--json",
+        "sim",
+        "--scenario",
+        "dws",
+        "--estimator",
+        "kal",
+        "--json",
     ]));
     let run = json(&run);
     assert_same_run(&run, &sim);
@@ -58,7 +70,11 @@ fn lockstep_with_a_live_view_equals_sim_and_the_bridge_receives_everything() {
     );
     // No client: nothing forwarded.
     assert_eq!(live["connections"], 0);
-    assert!(live["forwarded"].as_object().unwrap().values().all(|n| n == 0));
+    assert!(live["forwarded"]
+        .as_object()
+        .unwrap()
+        .values()
+        .all(|n| n == 0));
     assert!(live.get("died").is_none());
 }
 
@@ -69,7 +85,14 @@ fn a_killed_live_view_is_reported_and_the_run_goes_on_without_it() {
     let trace = dir.join("trace.csv");
     let address = format!("127.0.0.1:{}", free_port());
     let launcher = Command::new(env!("CARGO_BIN_EXE_slipstream"))
-        .args(["run", "--scenario", "dws", "--estimator", "kal", "--no-record"])
+        .args([
+            "run",
+            "--scenario",
+            "dws",
+            "--estimator",
+            "kal",
+            "--no-record",
+        ])
         .args(["--live", &address, "--json", "--trace"])
         .arg(&trace)
         .stdout(Stdio::piped())
@@ -95,11 +118,19 @@ fn a_killed_live_view_is_reported_and_the_run_goes_on_without_it() {
     );
     let run = json(&out);
     let died = run["live"]["died"].as_str().unwrap_or_default();
-    assert!(died.contains("slipstream-live") && died.contains("SIGKILL"), "{run}");
+    assert!(
+        died.contains("slipstream-live") && died.contains("SIGKILL"),
+        "{run}"
+    );
     // The bridge died well before the end, and the run still finished as `sim` does.
     assert!(run["ticks"].as_u64().unwrap() > 2000);
     let sim = json(&slipstream(&[
-        "sim", "--scenario", "dws", "--estimator", "kal", "--json",
+        "sim",
+        "--scenario",
+        "dws",
+        "--estimator",
+        "kal",
+        "--json",
     ]));
     assert_same_run(&run, &sim);
     drop(guard);
@@ -121,7 +152,8 @@ fn a_busy_port_or_a_bad_address_fails_before_any_process_starts() {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success());
     assert!(
-        stderr.contains(&format!("cannot listen on {address}")) && stderr.contains("--live HOST:PORT"),
+        stderr.contains(&format!("cannot listen on {address}"))
+            && stderr.contains("--live HOST:PORT"),
         "{stderr}"
     );
     // Refused up front: no service started, so none of them wrote a line.
@@ -130,10 +162,19 @@ fn a_busy_port_or_a_bad_address_fails_before_any_process_starts() {
     drop(busy);
 
     for (args, says) in [
-        (vec!["--live", "8765"], "is not a HOST:PORT address (no port)"),
+        (
+            vec!["--live", "8765"],
+            "is not a HOST:PORT address (no port)",
+        ),
         (vec!["--live", "localhost:99999"], "the port is a number"),
-        (vec!["--live", "no-such-host.invalid:8765"], "cannot resolve host"),
-        (vec!["--live", "127.0.0.1:0", "--live-rate", "0"], "--live-rate must be a positive"),
+        (
+            vec!["--live", "no-such-host.invalid:8765"],
+            "cannot resolve host",
+        ),
+        (
+            vec!["--live", "127.0.0.1:0", "--live-rate", "0"],
+            "--live-rate must be a positive",
+        ),
         (vec!["--live-rate", "50"], "--live"),
     ] {
         let mut all = vec!["run", "--scenario", "d", "--no-record"];
@@ -142,6 +183,9 @@ fn a_busy_port_or_a_bad_address_fails_before_any_process_starts() {
         let stderr = String::from_utf8_lossy(&out.stderr);
         assert!(!out.status.success(), "{args:?}");
         assert!(stderr.contains(says), "{args:?}: {stderr}");
-        assert!(!stderr.contains("slipstream-controller"), "{args:?}: {stderr}");
+        assert!(
+            !stderr.contains("slipstream-controller"),
+            "{args:?}: {stderr}"
+        );
     }
 }

@@ -26,7 +26,7 @@ pub type Notify = Notifier<Ipc>;
 
 /// Subscribers' queue: deep enough that no process ever waits on a slow reader in normal
 /// operation; when one does fall behind, the publisher waits (nothing is dropped).
-pub const BUFFER: usize = 1024;
+pub const BUFFER: usize = 256;
 
 /// Who a wake-up event is for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

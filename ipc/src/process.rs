@@ -135,6 +135,38 @@ pub fn pin_from_env(role: &str) {
     }
 }
 
+/// A timerfd on CLOCK_MONOTONIC (the clock of `Instant`) that sleeps to an absolute time.
+pub struct TickTimer(nix::sys::timerfd::TimerFd);
+
+impl TickTimer {
+    pub fn new() -> Option<Self> {
+        use nix::sys::timerfd::{ClockId, TimerFd, TimerFlags};
+        TimerFd::new(ClockId::CLOCK_MONOTONIC, TimerFlags::empty())
+            .ok()
+            .map(Self)
+    }
+
+    /// Sleeps until `deadline`; false if the timer could not be used (the caller sleeps).
+    pub fn sleep_until(&self, deadline: std::time::Instant) -> bool {
+        use nix::sys::timerfd::{Expiration, TimerSetTimeFlags};
+        use nix::time::{clock_gettime, ClockId};
+        let Ok(now) = clock_gettime(ClockId::CLOCK_MONOTONIC) else {
+            return false;
+        };
+        // The expiry is absolute: time spent between this reading and the call does not
+        // stretch the sleep.
+        let remaining = deadline.saturating_duration_since(std::time::Instant::now());
+        let at = nix::sys::time::TimeSpec::from(std::time::Duration::from(now) + remaining);
+        self.0
+            .set(
+                Expiration::OneShot(at),
+                TimerSetTimeFlags::TFD_TIMER_ABSTIME,
+            )
+            .is_ok()
+            && self.0.wait().is_ok()
+    }
+}
+
 /// Asks a child to stop (SIGTERM); one that has already gone is not an error.
 pub fn terminate(pid: u32) {
     if let Ok(pid) = i32::try_from(pid) {

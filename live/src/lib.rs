@@ -34,7 +34,10 @@ impl Pace {
         // From the due time, not from `now`: a steady stream keeps the rate even when the
         // samples come in bursts (the bridge drains every few milliseconds); after a gap longer
         // than a period the schedule restarts rather than letting a burst through.
-        let due = self.next.filter(|n| now - *n < self.interval).unwrap_or(now);
+        let due = self
+            .next
+            .filter(|n| now - *n < self.interval)
+            .unwrap_or(now);
         self.next = Some(due + self.interval);
         true
     }

@@ -116,7 +116,11 @@ fn run(args: &Args) -> Result<LiveReport> {
         let channel = context
             .channel_builder(def.topic)
             .message_encoding("cdr")
-            .schema(Schema::new(def.schema_name, "ros2msg", def.schema.as_bytes()))
+            .schema(Schema::new(
+                def.schema_name,
+                "ros2msg",
+                def.schema.as_bytes(),
+            ))
             .build_raw()
             .with_context(|| format!("cannot create the live channel {}", def.topic))?;
         // Logs are rare and each one matters: never held back.

@@ -66,10 +66,23 @@ pub fn write_options(library: &str) -> WriteOptions {
     WriteOptions::new()
         .profile("ros2")
         .library(library)
-        .compression(if std::env::var_os("SLIPSTREAM_RAW").is_some() { None } else { Some(Compression::Zstd) })
+        .compression(Some(Compression::Zstd))
         .compression_level(1)
         .compression_threads(0)
         .chunk_size(Some(4 << 20))
+}
+
+/// When the recorder compresses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Compress {
+    /// As it writes: each chunk is zstd as it closes (realtime runs, where the loop leaves the
+    /// cores idle most of each millisecond).
+    Inline,
+    /// Once, when the run is over: chunks are written uncompressed while the run goes on and
+    /// the finished file is then rewritten with zstd chunks (lockstep runs, where the loop
+    /// keeps both cores busy and zstd's streaming of every small message costs the loop most
+    /// of what recording costs it). The file has the same records either way.
+    AtFinish,
 }
 
 /// Why recording failed.
@@ -84,11 +97,18 @@ pub enum RecordError {
     Mcap(#[from] mcap::McapError),
     #[error("no channel records topic `{0}`")]
     UnknownTopic(&'static str),
+    #[error("compressing the finished recording {path}: {source}")]
+    Compress {
+        path: String,
+        source: std::io::Error,
+    },
 }
 
 /// One MCAP file being written.
 pub struct Recorder {
     writer: Writer<BufWriter<File>>,
+    path: std::path::PathBuf,
+    compress: Compress,
     channels: [u16; 6],
     counts: [u64; 6],
     /// The run's start (Unix epoch ns); log_time = start + simulated time.
@@ -99,30 +119,41 @@ pub struct Recorder {
 }
 
 impl Recorder {
-    /// Creates `path` with the run `manifest` as a metadata record.
+    /// Creates `path` with the run `manifest` as a metadata record, compressing as it writes.
     pub fn create(
         path: &Path,
         manifest: &BTreeMap<String, String>,
         start_epoch_ns: u64,
     ) -> Result<Self, RecordError> {
+        Self::create_with(path, manifest, start_epoch_ns, Compress::Inline)
+    }
+
+    /// Creates `path`, compressing as `compress` says.
+    pub fn create_with(
+        path: &Path,
+        manifest: &BTreeMap<String, String>,
+        start_epoch_ns: u64,
+        compress: Compress,
+    ) -> Result<Self, RecordError> {
         let file = File::create(path).map_err(|source| RecordError::Create {
             path: path.display().to_string(),
             source,
         })?;
-        let options = write_options(concat!("slipstream ", env!("CARGO_PKG_VERSION")));
-        let mut writer = options.create(BufWriter::new(file))?;
-        let none = BTreeMap::new();
-        let mut channels = [0u16; 6];
-        for (id, def) in channels.iter_mut().zip(&CHANNELS) {
-            let schema_id = writer.add_schema(def.schema_name, "ros2msg", def.schema.as_bytes())?;
-            *id = writer.add_channel(schema_id, def.topic, "cdr", &none)?;
+        let mut options = write_options(LIBRARY);
+        if compress == Compress::AtFinish {
+            options = options.compression(None);
         }
+        // Large writes: the file gets a few system calls a chunk, not one every 8 KiB.
+        let mut writer = options.create(BufWriter::with_capacity(1 << 20, file))?;
+        let channels = add_channels(&mut writer)?;
         writer.write_metadata(&Metadata {
             name: "slipstream.run".to_owned(),
             metadata: manifest.clone(),
         })?;
         Ok(Self {
             writer,
+            path: path.to_owned(),
+            compress,
             channels,
             counts: [0; 6],
             start_epoch_ns,
@@ -183,11 +214,90 @@ impl Recorder {
         self.counts
     }
 
-    /// Writes the summary and index records and closes the file.
+    /// Writes the summary and index records and closes the file (compressing it first with
+    /// [`Compress::AtFinish`]).
     pub fn finish(mut self) -> Result<[u64; 6], RecordError> {
         self.writer.finish()?;
+        let failed = |source| RecordError::Compress {
+            path: self.path.display().to_string(),
+            source,
+        };
+        // Flushed here, where a failure is reported, not on drop, where it would be lost.
+        self.writer
+            .into_inner()
+            .into_inner()
+            .map_err(|e| failed(e.into_error()))?;
+        if self.compress == Compress::AtFinish {
+            compress_finished(&self.path)?;
+        }
         Ok(self.counts)
     }
+}
+
+/// The library name every recording carries.
+const LIBRARY: &str = concat!("slipstream ", env!("CARGO_PKG_VERSION"));
+
+/// The six channels (and their schemas), in [`CHANNELS`] order; their ids.
+fn add_channels<W: std::io::Write + std::io::Seek>(
+    writer: &mut Writer<W>,
+) -> Result<[u16; 6], RecordError> {
+    let none = BTreeMap::new();
+    let mut channels = [0u16; 6];
+    for (id, def) in channels.iter_mut().zip(&CHANNELS) {
+        let schema_id = writer.add_schema(def.schema_name, "ros2msg", def.schema.as_bytes())?;
+        *id = writer.add_channel(schema_id, def.topic, "cdr", &none)?;
+    }
+    Ok(channels)
+}
+
+/// Rewrites a finished, uncompressed recording with zstd chunks: the same channels, metadata
+/// and messages (sequence, log and publish times), in the same order. The new file is written
+/// beside it and renamed over it, so an interrupted rewrite leaves the uncompressed file whole.
+fn compress_finished(path: &Path) -> Result<(), RecordError> {
+    let failed = |source| RecordError::Compress {
+        path: path.display().to_string(),
+        source,
+    };
+    let invalid = |e: mcap::McapError| failed(std::io::Error::other(e));
+    let bytes = std::fs::read(path).map_err(failed)?;
+    let mut name = path.file_name().unwrap_or_default().to_owned();
+    name.push(".compressing");
+    let partial = path.with_file_name(name);
+    let file = File::create(&partial).map_err(failed)?;
+    let mut writer = write_options(LIBRARY).create(BufWriter::with_capacity(1 << 20, file))?;
+    let channels = add_channels(&mut writer)?;
+    for record in mcap::read::LinearReader::new(&bytes).map_err(invalid)? {
+        if let mcap::records::Record::Metadata(m) = record.map_err(invalid)? {
+            writer.write_metadata(&m)?;
+        }
+    }
+    for message in mcap::MessageStream::new(&bytes).map_err(invalid)? {
+        let message = message.map_err(invalid)?;
+        let index = TOPICS
+            .iter()
+            .position(|t| *t == message.channel.topic)
+            .ok_or_else(|| {
+                failed(std::io::Error::other(format!(
+                    "unknown topic {}",
+                    message.channel.topic
+                )))
+            })?;
+        let header = MessageHeader {
+            channel_id: channels[index],
+            sequence: message.sequence,
+            log_time: message.log_time,
+            publish_time: message.publish_time,
+        };
+        writer.write_to_known_channel(&header, &message.data)?;
+    }
+    writer.finish()?;
+    writer
+        .into_inner()
+        .into_inner()
+        .map_err(|e| failed(e.into_error()))?
+        .sync_data()
+        .map_err(failed)?;
+    std::fs::rename(&partial, path).map_err(failed)
 }
 
 /// What `slipstream inspect` shows of a recording.
@@ -437,6 +547,99 @@ mod tests {
         assert_eq!(topics, TOPICS);
         assert_eq!(CHANNELS[5].schema_name, "rcl_interfaces/msg/Log");
         assert!(CHANNELS.iter().all(|c| !c.schema.is_empty()));
+    }
+
+    /// Every message as (topic, sequence, log time, publish time, bytes), and the chunks'
+    /// compression, of a recording.
+    fn contents(path: &Path) -> (Vec<(String, u32, u64, u64, Vec<u8>)>, Vec<String>) {
+        let bytes = std::fs::read(path).unwrap();
+        let messages = mcap::MessageStream::new(&bytes)
+            .unwrap()
+            .map(|m| {
+                let m = m.unwrap();
+                let t = m.channel.topic.clone();
+                (
+                    t,
+                    m.sequence,
+                    m.log_time,
+                    m.publish_time,
+                    m.data.into_owned(),
+                )
+            })
+            .collect();
+        let chunks = mcap::read::LinearReader::new(&bytes)
+            .unwrap()
+            .filter_map(|r| match r.unwrap() {
+                mcap::records::Record::Chunk { header, .. } => Some(header.compression),
+                _ => None,
+            })
+            .collect();
+        (messages, chunks)
+    }
+
+    #[test]
+    fn compressing_at_the_finish_gives_the_records_compressing_inline_does() {
+        let dir = std::env::temp_dir();
+        let pid = std::process::id();
+        let [inline, at_finish] = ["inline", "finish"]
+            .map(|how| dir.join(format!("slipstream-recorder-{how}-{pid}.mcap")));
+        let manifest: BTreeMap<String, String> =
+            [("mode".to_owned(), "lockstep".to_owned())].into();
+        for (path, compress) in [
+            (&inline, Compress::Inline),
+            (&at_finish, Compress::AtFinish),
+        ] {
+            let mut recorder =
+                Recorder::create_with(path, &manifest, 7_000_000_000, compress).unwrap();
+            for tick in 0..20_000u64 {
+                let t_ns = tick * 1_000_000;
+                let m = Measurement {
+                    tick,
+                    t_ns,
+                    speed_mps: 80.0 - tick as f64 * 1e-3,
+                    ..Measurement::default()
+                };
+                recorder.record(&m, t_ns, 5 + tick).unwrap();
+                let t = Truth {
+                    tick,
+                    t_ns,
+                    slip: (tick as f64).sin(),
+                    ..Truth::default()
+                };
+                recorder.record(&t, t_ns, 6 + tick).unwrap();
+            }
+            let log = Log::new(
+                9,
+                9_000_000,
+                slipstream_schemas::LogLevel::Warn,
+                slipstream_schemas::Role::Plant,
+                "late",
+            );
+            recorder.record_log(&log, 11).unwrap();
+            assert_eq!(recorder.finish().unwrap(), [20_000, 20_000, 0, 0, 0, 1]);
+        }
+        let (expected, inline_chunks) = contents(&inline);
+        let (got, finish_chunks) = contents(&at_finish);
+        assert_eq!(got.len(), 40_001);
+        assert!(got == expected, "the messages differ");
+        assert!(
+            inline_chunks.iter().all(|c| c == "zstd"),
+            "{inline_chunks:?}"
+        );
+        assert!(
+            !finish_chunks.is_empty() && finish_chunks.iter().all(|c| c == "zstd"),
+            "{finish_chunks:?}"
+        );
+        let inspection = inspect(&at_finish).unwrap();
+        assert_eq!(inspection.manifest.unwrap()["mode"], "lockstep");
+        assert_eq!(inspection.topics, inspect(&inline).unwrap().topics);
+        // Nothing is left beside it.
+        let mut partial = at_finish.file_name().unwrap().to_owned();
+        partial.push(".compressing");
+        assert!(!at_finish.with_file_name(partial).exists());
+        for path in [inline, at_finish] {
+            std::fs::remove_file(path).unwrap();
+        }
     }
 
     #[test]

@@ -4,7 +4,7 @@
 use anyhow::{Context, Result};
 use clap::Parser;
 use slipstream_ipc::{self as ipc, Stack};
-use slipstream_recorder::{Recorder, TOPICS};
+use slipstream_recorder::{Compress, Recorder, TOPICS};
 use slipstream_run::Manifest;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -36,36 +36,51 @@ fn run(args: &Args) -> Result<[u64; 6]> {
     // The launcher writes the manifest to our stdin and closes it.
     let manifest: Manifest = serde_json::from_reader(std::io::stdin().lock())
         .context("reading the run manifest (JSON) on stdin")?;
-    let mut recorder = Recorder::create(&args.out, &manifest.to_metadata(), args.start_epoch_ns)?;
+    // In lockstep the loop keeps both cores busy: compress once the run is over.
+    let compress = if manifest.mode == "lockstep" {
+        Compress::AtFinish
+    } else {
+        Compress::Inline
+    };
+    let recorder = Recorder::create_with(
+        &args.out,
+        &manifest.to_metadata(),
+        args.start_epoch_ns,
+        compress,
+    );
+    let mut recorder = recorder?;
     let stack = Stack::supervised(&args.namespace, "recorder")?;
     let (m, t, e, c, ti, l) = stack.subscribe_all()?;
     loop {
         // A termination request is honoured only after a full drain, so nothing queued is lost.
         let finishing = stack.termination_requested();
         loop {
+            // publish_time: when this pass over the queues began (one clock read a pass, not
+            // one a message: the clock cost as much as the write).
+            let now = now_ns();
             let mut any = false;
             while let Some(s) = m.receive()? {
-                recorder.record(s.payload(), s.t_ns, now_ns())?;
+                recorder.record(s.payload(), s.t_ns, now)?;
                 any = true;
             }
             while let Some(s) = t.receive()? {
-                recorder.record(s.payload(), s.t_ns, now_ns())?;
+                recorder.record(s.payload(), s.t_ns, now)?;
                 any = true;
             }
             while let Some(s) = e.receive()? {
-                recorder.record(s.payload(), s.t_ns, now_ns())?;
+                recorder.record(s.payload(), s.t_ns, now)?;
                 any = true;
             }
             while let Some(s) = c.receive()? {
-                recorder.record(s.payload(), s.t_ns, now_ns())?;
+                recorder.record(s.payload(), s.t_ns, now)?;
                 any = true;
             }
             while let Some(s) = ti.receive()? {
-                recorder.record(s.payload(), s.t_ns, now_ns())?;
+                recorder.record(s.payload(), s.t_ns, now)?;
                 any = true;
             }
             while let Some(s) = l.receive()? {
-                recorder.record_log(s.payload(), now_ns())?;
+                recorder.record_log(s.payload(), now)?;
                 any = true;
             }
             if !any {
@@ -79,7 +94,7 @@ fn run(args: &Args) -> Result<[u64; 6]> {
         // tick would cost the loop a system call in two of its processes and take a core's
         // share from them. 2 ms is ~50 ticks at full lockstep speed, well inside the
         // 256-sample queues.
-        std::thread::sleep(std::env::var("SLIPSTREAM_BATCH_MS").ok().and_then(|v| v.parse().ok()).map_or(BATCH, Duration::from_millis));
+        std::thread::sleep(BATCH);
     }
 }
 

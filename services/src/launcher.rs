@@ -359,7 +359,10 @@ fn supervise(
                     return Ok(());
                 }
                 if *role == Role::Live {
-                    lost_live = Some((i, format!("slipstream-live (pid {}) {}", child.id(), describe(status))));
+                    lost_live = Some((
+                        i,
+                        format!("slipstream-live (pid {}) {}", child.id(), describe(status)),
+                    ));
                     break;
                 }
                 return Err(LaunchError::ServiceDied {
@@ -539,7 +542,9 @@ pub fn launch(spec: &RunSpec, options: LaunchOptions) -> Result<StackSummary> {
         match spawn_live(binary, live, &namespace, start_epoch_ns) {
             Ok((child, out)) => {
                 let url = live.address.url();
-                eprintln!("live view on {url}: in Foxglove, Open connection → Foxglove WebSocket → {url}");
+                eprintln!(
+                    "live view on {url}: in Foxglove, Open connection → Foxglove WebSocket → {url}"
+                );
                 children.push((Role::Live, child));
                 live_out = Some(out);
             }

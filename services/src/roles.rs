@@ -45,7 +45,10 @@ impl ServiceArgs {
 /// usually still awake when its next input comes. In realtime the processes run at SCHED_FIFO
 /// and idle most of each millisecond, so they spin briefly and leave the cores to the others.
 fn spin(mode: Mode) -> Duration {
-    if let Some(us) = std::env::var("SLIPSTREAM_SPIN_US").ok().and_then(|v| v.parse().ok()) {
+    if let Some(us) = std::env::var("SLIPSTREAM_SPIN_US")
+        .ok()
+        .and_then(|v| v.parse().ok())
+    {
         return Duration::from_micros(us);
     }
     match mode {
@@ -73,7 +76,14 @@ fn log(logs: &Pub<Log>, tick: u64, level: LogLevel, role: Role, text: std::fmt::
 fn realtime_scheduling(role: &str) {
     // At SCHED_FIFO a yield only lets processes of the same priority in; spin plainly.
     ipc::yield_while_spinning(false);
-    if let Err(refused) = ipc::process::realtime_scheduling(50) {
+    let priority = std::env::var("SLIPSTREAM_FIFO")
+        .ok()
+        .and_then(|spec| {
+            spec.split(',')
+                .find_map(|e| e.strip_prefix(&format!("{role}="))?.parse().ok())
+        })
+        .unwrap_or(50);
+    if let Err(refused) = ipc::process::realtime_scheduling(priority) {
         eprintln!(
             "slipstream-{role}: running without {} ({}); expect more deadline misses",
             refused.what, refused.error
@@ -329,14 +339,20 @@ struct TickClock {
     anchor: Instant,
     anchor_tick: u64,
     overruns: u64,
+    /// Sleep on a timerfd instead of `nanosleep` (`SLIPSTREAM_TICK_WAIT=timerfd`).
+    timer: Option<process::TickTimer>,
 }
 
 impl TickClock {
     fn new(start: Instant) -> Self {
+        let timer = (std::env::var("SLIPSTREAM_TICK_WAIT").as_deref() == Ok("timerfd"))
+            .then(process::TickTimer::new)
+            .flatten();
         Self {
             anchor: start,
             anchor_tick: 0,
             overruns: 0,
+            timer,
         }
     }
 
@@ -350,7 +366,10 @@ impl TickClock {
         let start = self.start_of(k);
         let now = Instant::now();
         if start > now {
-            std::thread::sleep(start - now);
+            if self.timer.as_ref().is_some_and(|t| t.sleep_until(start)) {
+                return None;
+            }
+            std::thread::sleep(start.saturating_duration_since(Instant::now()));
             return None;
         }
         let late = now - start;
