@@ -259,7 +259,11 @@ fn run_stack(args: RunArgs) -> Result<()> {
             sum(&live.lost),
             live.cpu_s,
             100.0 * live.cpu_share,
-            live.died.as_ref().map_or(String::new(), |d| format!("; {d}, the run went on without it")),
+            match (&live.died, live.outbox_overflows) {
+                (Some(d), _) => format!("; {d}, the run went on without it"),
+                (None, 0) => String::new(),
+                (None, _) => "; a client fell behind and the server dropped its oldest messages".to_owned(),
+            },
         );
     }
     emit(&text)

@@ -246,8 +246,24 @@ impl<'a> Waiter<'a> {
     /// microseconds), then blocks up to `timeout`. Returns whether a wake-up arrived; a signal
     /// ends the wait without one (the caller then checks [`Stack::termination_requested`]).
     pub fn wait(&self, spin: Duration, timeout: Duration) -> Result<bool> {
+        self.wait_for(spin, timeout, || false)
+    }
+
+    /// As [`Waiter::wait`], but while it spins it looks at `ready` (say, whether a subscriber
+    /// has samples: a read of shared memory) before the listener (a system call), and returns
+    /// as soon as `ready` holds, taking the wake-ups that came with it.
+    pub fn wait_for(
+        &self,
+        spin: Duration,
+        timeout: Duration,
+        ready: impl Fn() -> bool,
+    ) -> Result<bool> {
         let start = Instant::now();
         loop {
+            if ready() {
+                self.take()?;
+                return Ok(true);
+            }
             if self.take()? {
                 return Ok(true);
             }

@@ -113,8 +113,51 @@ pub fn cpu_time() -> std::time::Duration {
     })
 }
 
+/// Where a process of a realtime run goes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Placement {
+    /// The plant, the estimator and the controller: together on one core, the last this process
+    /// may use. At SCHED_FIFO, each a step above the one that wakes it, every hop is then a
+    /// preemption on the same core, with no wake-up sent across cores (BENCHMARKS.md,
+    /// "Scheduling").
+    Loop,
+    /// The observers (the launcher's, the recorder, the live view): the other cores.
+    Observer,
+}
+
+/// Pins the calling thread (and the threads it starts from now on) as `placement` says, or as
+/// `SLIPSTREAM_AFFINITY` says for `role` if it is set. With fewer than two cores to choose
+/// from, it leaves the thread where it is.
+pub fn place(role: &str, placement: Placement) {
+    if std::env::var_os("SLIPSTREAM_AFFINITY").is_some() {
+        pin_from_env(role);
+        return;
+    }
+    let Ok(allowed) = nix::sched::sched_getaffinity(Pid::from_raw(0)) else {
+        return;
+    };
+    let cores: Vec<usize> = (0..nix::sched::CpuSet::count())
+        .filter(|&c| allowed.is_set(c).unwrap_or(false))
+        .collect();
+    let Some((&last, others)) = cores.split_last().filter(|(_, others)| !others.is_empty()) else {
+        return;
+    };
+    let mut set = nix::sched::CpuSet::new();
+    match placement {
+        Placement::Loop => {
+            let _ = set.set(last);
+        }
+        Placement::Observer => {
+            for &c in others {
+                let _ = set.set(c);
+            }
+        }
+    }
+    let _ = nix::sched::sched_setaffinity(Pid::from_raw(0), &set);
+}
+
 /// Pins the calling thread to the cores `SLIPSTREAM_AFFINITY` names for `role`
-/// (`plant=0,estimator=1,controller=0,observers=1`), if it names any.
+/// (`plant=0,estimator=1,controller=0,observers=1`: the scheduling study's), if it names any.
 pub fn pin_from_env(role: &str) {
     let Ok(spec) = std::env::var("SLIPSTREAM_AFFINITY") else {
         return;

@@ -11,7 +11,7 @@ use foxglove::{Context, PartialMetadata, RawChannel, Schema, WebSocketServer};
 use slipstream_ipc::{self as ipc, Stack, Sub};
 use slipstream_live::Pace;
 use slipstream_recorder::{log_cdr, CHANNELS};
-use slipstream_run::{LiveAddress, LiveReport};
+use slipstream_run::{LiveAddress, LiveReport, Mode};
 use slipstream_schemas::{Log, Sample as _, TOPICS};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
@@ -31,6 +31,9 @@ struct Args {
     /// The run's start, Unix epoch ns (log time = start + simulated time, as in recordings).
     #[arg(long)]
     start_epoch_ns: u64,
+    /// The run's pacing: in realtime the bridge keeps off the loop's core.
+    #[arg(long, value_enum, default_value = "realtime")]
+    mode: Mode,
 }
 
 /// Pause between drains: 2 samples a topic in realtime, a few dozen in lockstep, far inside
@@ -58,6 +61,46 @@ impl ServerListener for Clients {
     fn on_client_disconnect(&self) {
         self.now.fetch_sub(1, Ordering::Relaxed);
     }
+}
+
+/// Listens to what Foxglove's SDK logs for one notice: a client's outbox was full and its
+/// oldest messages were dropped. The SDK says so at most once every 30 s and counts nothing,
+/// so this counts the notices, not the messages.
+struct OutboxNotices(Arc<AtomicU64>);
+
+impl tracing::Subscriber for OutboxNotices {
+    fn enabled(&self, metadata: &tracing::Metadata<'_>) -> bool {
+        metadata.is_event() && metadata.target().starts_with("foxglove")
+    }
+
+    fn new_span(&self, _: &tracing::span::Attributes<'_>) -> tracing::span::Id {
+        tracing::span::Id::from_u64(1)
+    }
+
+    fn record(&self, _: &tracing::span::Id, _: &tracing::span::Record<'_>) {}
+
+    fn record_follows_from(&self, _: &tracing::span::Id, _: &tracing::span::Id) {}
+
+    fn event(&self, event: &tracing::Event<'_>) {
+        struct Message(bool);
+        impl tracing::field::Visit for Message {
+            fn record_debug(&mut self, field: &tracing::field::Field, value: &dyn std::fmt::Debug) {
+                if field.name() == "message" {
+                    let text = format!("{value:?}");
+                    self.0 |= text.starts_with("outbox for client") && text.ends_with("full");
+                }
+            }
+        }
+        let mut message = Message(false);
+        event.record(&mut message);
+        if message.0 {
+            self.0.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+
+    fn enter(&self, _: &tracing::span::Id) {}
+
+    fn exit(&self, _: &tracing::span::Id) {}
 }
 
 /// One channel's way out: its Foxglove channel, its pace, and its counts.
@@ -110,6 +153,13 @@ fn run(args: &Args) -> Result<LiveReport> {
         args.rate
     );
     let born = Instant::now();
+    if args.mode == Mode::Realtime {
+        // Before the server's threads start, so that they inherit it.
+        ipc::process::place("observers", ipc::process::Placement::Observer);
+    }
+    let overflows = Arc::new(AtomicU64::new(0));
+    // Refused only if one is set already, which nothing here does.
+    let _ = tracing::subscriber::set_global_default(OutboxNotices(overflows.clone()));
     let context = Context::new();
     let mut relays = Vec::with_capacity(CHANNELS.len());
     for def in &CHANNELS {
@@ -193,6 +243,7 @@ fn run(args: &Args) -> Result<LiveReport> {
         forwarded: counts(|r| r.forwarded),
         connections: clients.connections.load(Ordering::Relaxed),
         peak_clients: clients.peak.load(Ordering::Relaxed),
+        outbox_overflows: overflows.load(Ordering::Relaxed),
         cpu_s: ipc::process::cpu_time().as_secs_f64(),
         wall_s: born.elapsed().as_secs_f64(),
     })

@@ -36,10 +36,13 @@ fn run(args: &Args) -> Result<[u64; 6]> {
     // The launcher writes the manifest to our stdin and closes it.
     let manifest: Manifest = serde_json::from_reader(std::io::stdin().lock())
         .context("reading the run manifest (JSON) on stdin")?;
-    // In lockstep the loop keeps both cores busy: compress once the run is over.
+    // In lockstep the loop keeps both cores busy: compress once the run is over. In realtime
+    // keep off the loop's core.
     let compress = if manifest.mode == "lockstep" {
+        ipc::process::pin_from_env("observers");
         Compress::AtFinish
     } else {
+        ipc::process::place("observers", ipc::process::Placement::Observer);
         Compress::Inline
     };
     let recorder = Recorder::create_with(
@@ -102,7 +105,6 @@ fn main() -> std::process::ExitCode {
     ipc::process::die_with_parent();
     ipc::quiet();
     let args = Args::parse();
-    ipc::process::pin_from_env("observers");
     match run(&args) {
         Ok(counts) => {
             let counts: BTreeMap<&str, u64> = TOPICS.iter().copied().zip(counts).collect();

@@ -108,6 +108,9 @@ pub struct LiveReport {
     pub connections: u64,
     /// The most clients connected at once.
     pub peak_clients: u64,
+    /// Times the server dropped a slow client's oldest messages, as Foxglove's SDK reports it
+    /// (at most once every 30 s; it does not say how many messages).
+    pub outbox_overflows: u64,
     /// The bridge's CPU time over its life [s], every thread.
     pub cpu_s: f64,
     /// Its life, from start to report [s].

@@ -74,6 +74,9 @@ pub struct LiveSummary {
     pub lost: BTreeMap<String, u64>,
     pub connections: u64,
     pub peak_clients: u64,
+    /// Times a slow client's outbox overflowed and the server dropped its oldest messages
+    /// (Foxglove's SDK reports it at most once every 30 s and counts no messages).
+    pub outbox_overflows: u64,
     /// The bridge's CPU time [s] and its share of the bridge's life (1.0 = one core).
     pub cpu_s: f64,
     pub cpu_share: f64,
@@ -281,11 +284,11 @@ fn spawn_recorder(
 fn spawn_live(
     binary: &std::path::Path,
     live: &LiveOptions,
-    namespace: &str,
+    (namespace, mode): (&str, Mode),
     start_epoch_ns: u64,
 ) -> Result<(Child, std::io::BufReader<std::process::ChildStdout>)> {
     let mut child = child_process(binary)
-        .args(["--namespace", namespace])
+        .args(["--namespace", namespace, "--mode", mode.name()])
         .args(["--bind", &live.address.to_string()])
         .args(["--rate", &live.rate_hz.to_string()])
         .args(["--start-epoch-ns", &start_epoch_ns.to_string()])
@@ -481,6 +484,7 @@ fn live_summary(
         lost,
         connections: report.connections,
         peak_clients: report.peak_clients,
+        outbox_overflows: report.outbox_overflows,
         cpu_s: report.cpu_s,
         cpu_share: if report.wall_s > 0.0 {
             report.cpu_s / report.wall_s
@@ -521,9 +525,10 @@ pub fn launch(spec: &RunSpec, options: LaunchOptions) -> Result<StackSummary> {
     let (ready_tx, ready_rx) = mpsc::channel();
     let observer = {
         let (namespace, done, sink) = (namespace.clone(), done.clone(), options.sink);
+        let mode = options.mode;
         std::thread::Builder::new()
             .name("observer".into())
-            .spawn(move || observe(namespace, ready_tx, done, sink))?
+            .spawn(move || observe(namespace, ready_tx, done, sink, mode))?
     };
     ready_rx.recv().context("observer thread")??;
 
@@ -539,7 +544,7 @@ pub fn launch(spec: &RunSpec, options: LaunchOptions) -> Result<StackSummary> {
     }
     let mut live_out = None;
     if let (Some(live), Some(binary)) = (&options.live, &live_binary) {
-        match spawn_live(binary, live, &namespace, start_epoch_ns) {
+        match spawn_live(binary, live, (&namespace, options.mode), start_epoch_ns) {
             Ok((child, out)) => {
                 let url = live.address.url();
                 eprintln!(

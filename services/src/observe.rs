@@ -300,6 +300,16 @@ fn drop_before<T>(queue: &mut VecDeque<T>, tick: u64, tick_of: impl Fn(&T) -> u6
     }
 }
 
+/// Keeps an observer thread off the loop's core in realtime (the study's knob in lockstep).
+fn place_observer(mode: slipstream_run::Mode) {
+    match mode {
+        slipstream_run::Mode::Realtime => {
+            ipc::process::place("observers", ipc::process::Placement::Observer)
+        }
+        slipstream_run::Mode::Lockstep => ipc::process::pin_from_env("observers"),
+    }
+}
+
 /// Subscribes to every channel (telling `ready` once it has) and joins the samples of each
 /// tick until `done` is set.
 pub(crate) fn observe(
@@ -307,8 +317,9 @@ pub(crate) fn observe(
     ready: mpsc::Sender<Result<()>>,
     done: Arc<AtomicBool>,
     mut sink: Option<Box<dyn TickSink>>,
+    mode: slipstream_run::Mode,
 ) -> Result<Observed> {
-    ipc::process::pin_from_env("observers");
+    place_observer(mode);
     let setup = || -> Result<_> {
         let stack = Stack::new(&namespace, "observer")?;
         let channels = stack.subscribe_all()?;

@@ -42,8 +42,10 @@ impl ServiceArgs {
 
 /// How long to spin (yielding) on a wake-up before blocking. A blocking wake-up costs ~30 µs
 /// a hop; in lockstep a whole tick takes less than 100 µs, so a peer spinning that long is
-/// usually still awake when its next input comes. In realtime the processes run at SCHED_FIFO
-/// and idle most of each millisecond, so they spin briefly and leave the cores to the others.
+/// usually still awake when its next input comes. In realtime the three share one core at
+/// SCHED_FIFO (see [`realtime_scheduling`]): a spin would only hold that core from the process
+/// it waits for, so they block at once. `SLIPSTREAM_SPIN_US` overrides both (the scheduling
+/// study's knob).
 fn spin(mode: Mode) -> Duration {
     if let Some(us) = std::env::var("SLIPSTREAM_SPIN_US")
         .ok()
@@ -53,7 +55,7 @@ fn spin(mode: Mode) -> Duration {
     }
     match mode {
         Mode::Lockstep => Duration::from_micros(100),
-        Mode::Realtime => Duration::from_micros(20),
+        Mode::Realtime => Duration::ZERO,
     }
 }
 
@@ -71,23 +73,34 @@ fn log(logs: &Pub<Log>, tick: u64, level: LogLevel, role: Role, text: std::fmt::
     let _ = logs.send_copy(Log::format(tick, tick * TICK_NS, level, role, text));
 }
 
-/// In realtime mode: SCHED_FIFO and locked memory where the machine allows them. Says on
-/// stderr when it cannot, and runs on without.
+/// SCHED_FIFO priorities along the chain: each process a step above the one that wakes it,
+/// so that on their shared core it runs the moment it is woken (the plant is woken by its
+/// clock).
+fn fifo_priority(role: &str) -> i32 {
+    let study = std::env::var("SLIPSTREAM_FIFO").ok().and_then(|spec| {
+        spec.split(',')
+            .find_map(|e| e.strip_prefix(&format!("{role}="))?.parse().ok())
+    });
+    study.unwrap_or(match role {
+        "plant" => 50,
+        "estimator" => 51,
+        _ => 52,
+    })
+}
+
+/// In realtime mode: SCHED_FIFO and locked memory where the machine allows them, and the three
+/// processes on one core (the observers on the others). Says on stderr when the machine
+/// refuses, and runs on without (and unpinned: at ordinary priority one shared core would
+/// queue each wake-up behind the waker).
 fn realtime_scheduling(role: &str) {
     // At SCHED_FIFO a yield only lets processes of the same priority in; spin plainly.
     ipc::yield_while_spinning(false);
-    let priority = std::env::var("SLIPSTREAM_FIFO")
-        .ok()
-        .and_then(|spec| {
-            spec.split(',')
-                .find_map(|e| e.strip_prefix(&format!("{role}="))?.parse().ok())
-        })
-        .unwrap_or(50);
-    if let Err(refused) = ipc::process::realtime_scheduling(priority) {
-        eprintln!(
+    match ipc::process::realtime_scheduling(fifo_priority(role)) {
+        Ok(()) => ipc::process::place(role, ipc::process::Placement::Loop),
+        Err(refused) => eprintln!(
             "slipstream-{role}: running without {} ({}); expect more deadline misses",
             refused.what, refused.error
-        );
+        ),
     }
 }
 
@@ -193,8 +206,13 @@ impl PlantPorts {
                     return Ok(None);
                 }
                 wake_me.wait(Duration::ZERO, deadline - now)?;
-            } else if !wake_me.wait(spin(mode), IDLE)? && stack.termination_requested() {
-                return Err(Terminated.into());
+            } else {
+                let command_waiting = || self.commands.has_samples().unwrap_or(true);
+                if !wake_me.wait_for(spin(mode), IDLE, command_waiting)?
+                    && stack.termination_requested()
+                {
+                    return Err(Terminated.into());
+                }
             }
         }
     }
@@ -247,8 +265,10 @@ pub fn plant(args: &ServiceArgs) -> Result<()> {
         let tick = plant.observe();
         let k = tick.truth.tick;
         let tick_start = clock.start_of(k);
-        ports.publish_tick(&tick, realtime)?;
+        // From before the sends: a peer that preempts the plant as it is woken (a higher
+        // priority, the same core) would otherwise run before the clock starts.
         let sent = Instant::now();
+        ports.publish_tick(&tick, realtime)?;
         let command = ports.await_command(k, &wake_me, &stack, args.mode, tick_start + DEADLINE)?;
         let latency = sent.elapsed();
         match command {
@@ -436,7 +456,8 @@ pub fn estimator(args: &ServiceArgs) -> Result<()> {
                 .context("publishing the estimate")?;
             wake_controller.notify().context("waking the controller")?;
         }
-        let woke = wake_me.wait(spin(args.mode), IDLE)?;
+        let measurement_waiting = || measurements.has_samples().unwrap_or(true);
+        let woke = wake_me.wait_for(spin(args.mode), IDLE, measurement_waiting)?;
         // In lockstep a wake-up comes every tick: look at the flag now and then regardless.
         loops = loops.wrapping_add(1);
         if (!woke || loops % 64 == 0) && stack.termination_requested() {
@@ -560,13 +581,15 @@ pub fn controller(args: &ServiceArgs) -> Result<()> {
             }
         }
         let timeout = wait_until.map_or(IDLE, |t| t.saturating_duration_since(Instant::now()));
-        let woke = wake_me.wait(
+        let estimate_waiting = || estimates.has_samples().unwrap_or(true);
+        let woke = wake_me.wait_for(
             if wait_until.is_some() {
                 Duration::ZERO
             } else {
                 spin(args.mode)
             },
             timeout,
+            estimate_waiting,
         )?;
         loops = loops.wrapping_add(1);
         if ((!woke && wait_until.is_none()) || loops % 64 == 0) && stack.termination_requested() {
@@ -586,7 +609,10 @@ pub fn main(role: Role) -> std::process::ExitCode {
     ipc::process::die_with_parent();
     ipc::quiet();
     let args = ServiceArgs::parse();
-    ipc::process::pin_from_env(role.name());
+    if args.mode == Mode::Lockstep {
+        // The study's knob only: a lockstep run is left to the scheduler (BENCHMARKS.md).
+        ipc::process::pin_from_env(role.name());
+    }
     let result = match role {
         Role::Plant => plant(&args),
         Role::Estimator => estimator(&args),
