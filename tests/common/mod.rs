@@ -143,7 +143,8 @@ pub fn wait_for_services(child: &Child) -> Vec<(u32, String)> {
     let until = Instant::now() + Duration::from_secs(20);
     loop {
         let kids = children_of(child.id());
-        if kids.len() == 4 {
+        // A child caught between fork and exec still shows the launcher's name.
+        if kids.len() == 4 && kids.iter().all(|(_, name)| name != "slipstream") {
             return kids;
         }
         assert!(Instant::now() < until, "services did not start: {kids:?}");
