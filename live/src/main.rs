@@ -9,7 +9,7 @@ use clap::Parser;
 use foxglove::websocket::{Capability, ServerListener};
 use foxglove::{Context, PartialMetadata, RawChannel, Schema, WebSocketServer};
 use slipstream_ipc::{self as ipc, Stack, Sub};
-use slipstream_live::Pace;
+use slipstream_live::{OutboxNotices, Pace};
 use slipstream_recorder::{log_cdr, CHANNELS};
 use slipstream_run::{LiveAddress, LiveReport, Mode};
 use slipstream_schemas::{Log, Sample as _, TOPICS};
@@ -42,6 +42,8 @@ const POLL: Duration = Duration::from_millis(2);
 
 /// How long the server stays up after the last drain, for the clients to get what is queued.
 const LINGER: Duration = Duration::from_millis(200);
+/// How long the server gets to close its connections.
+const SHUTDOWN: Duration = Duration::from_millis(500);
 
 /// Counts the clients that come and go.
 #[derive(Default)]
@@ -61,46 +63,6 @@ impl ServerListener for Clients {
     fn on_client_disconnect(&self) {
         self.now.fetch_sub(1, Ordering::Relaxed);
     }
-}
-
-/// Listens to what Foxglove's SDK logs for one notice: a client's outbox was full and its
-/// oldest messages were dropped. The SDK says so at most once every 30 s and counts nothing,
-/// so this counts the notices, not the messages.
-struct OutboxNotices(Arc<AtomicU64>);
-
-impl tracing::Subscriber for OutboxNotices {
-    fn enabled(&self, metadata: &tracing::Metadata<'_>) -> bool {
-        metadata.is_event() && metadata.target().starts_with("foxglove")
-    }
-
-    fn new_span(&self, _: &tracing::span::Attributes<'_>) -> tracing::span::Id {
-        tracing::span::Id::from_u64(1)
-    }
-
-    fn record(&self, _: &tracing::span::Id, _: &tracing::span::Record<'_>) {}
-
-    fn record_follows_from(&self, _: &tracing::span::Id, _: &tracing::span::Id) {}
-
-    fn event(&self, event: &tracing::Event<'_>) {
-        struct Message(bool);
-        impl tracing::field::Visit for Message {
-            fn record_debug(&mut self, field: &tracing::field::Field, value: &dyn std::fmt::Debug) {
-                if field.name() == "message" {
-                    let text = format!("{value:?}");
-                    self.0 |= text.starts_with("outbox for client") && text.ends_with("full");
-                }
-            }
-        }
-        let mut message = Message(false);
-        event.record(&mut message);
-        if message.0 {
-            self.0.fetch_add(1, Ordering::Relaxed);
-        }
-    }
-
-    fn enter(&self, _: &tracing::span::Id) {}
-
-    fn exit(&self, _: &tracing::span::Id) {}
 }
 
 /// One channel's way out: its Foxglove channel, its pace, and its counts.
@@ -230,7 +192,15 @@ fn run(args: &Args) -> Result<LiveReport> {
     }
     // The last samples (the run's end, its last log line) are still in the clients' outboxes.
     std::thread::sleep(LINGER);
-    server.stop().wait_blocking();
+    // A client that reads nothing never completes a graceful close: wait a little, then go
+    // (the process's exit ends what is left).
+    let stopping = server.stop();
+    let (stopped_tx, stopped) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        stopping.wait_blocking();
+        let _ = stopped_tx.send(());
+    });
+    let _ = stopped.recv_timeout(SHUTDOWN);
     let counts = |f: fn(&Relay) -> u64| {
         TOPICS
             .iter()

@@ -2,7 +2,7 @@
 // `ws`) and decodes what arrives with @foxglove/rosmsg2-serialization, as Foxglove does.
 // Three clients: one from the start, one that connects late, and one that subscribes to
 // everything and then never reads. The run must end on time with the result `sim` gives.
-// usage: node check_live.mjs SLIPSTREAM SCENARIO PORT
+// usage: node check_live.mjs SLIPSTREAM SCENARIO PORT [RATE]
 import { spawn, execFileSync } from "node:child_process";
 import wsProtocol from "@foxglove/ws-protocol";
 import { parse } from "@foxglove/rosmsg";
@@ -15,11 +15,14 @@ const { FoxgloveClient } = wsProtocol;
 // speaks whatever subprotocol its WebSocket negotiated (since ws-protocol 0.7.5).
 const SUBPROTOCOL = "foxglove.sdk.v1";
 
-const [slipstream, scenario, port] = process.argv.slice(2);
+const [slipstream, scenario, port, rateArg] = process.argv.slice(2);
 if (!slipstream || !scenario || !port) {
-  console.error("usage: node check_live.mjs SLIPSTREAM SCENARIO PORT");
+  console.error("usage: node check_live.mjs SLIPSTREAM SCENARIO PORT [RATE]");
   process.exit(2);
 }
+// Samples a second forwarded per topic: at most one a tick (1 kHz) in realtime.
+const rate = Number(rateArg ?? 100);
+const perSecond = Math.min(rate, 1000);
 const url = `ws://127.0.0.1:${port}`;
 const EXPECTED = {
   "/plant/measurement": "slipstream/msg/Measurement",
@@ -45,7 +48,7 @@ const sim = JSON.parse(
 const started = Date.now();
 const run = spawn(
   slipstream,
-  ["run", "--scenario", scenario, "--estimator", "kal", "--mode", "realtime", "--no-record", "--live", `127.0.0.1:${port}`, "--json"],
+  ["run", "--scenario", scenario, "--estimator", "kal", "--mode", "realtime", "--no-record", "--live", `127.0.0.1:${port}`, "--live-rate", String(rate), "--json"],
   { stdio: ["ignore", "pipe", "inherit"] },
 );
 let stdout = "";
@@ -142,16 +145,24 @@ for (const [topic, schemaName] of Object.entries(EXPECTED)) {
 check("no other channel advertised", advertised.size === Object.keys(EXPECTED).length, [...advertised.keys()].join(", "));
 for (const topic of Object.keys(EXPECTED).filter((t) => t !== "/stack/log")) {
   const n = first.counts[topic] ?? 0;
-  // ~100 a second at the default live rate, over a run of run_s seconds.
-  check(`${topic}: ${n} messages decoded by the first client`, n >= 50 * run_s && n <= 101 * run_s + 10, `${n}`);
-  check(`${topic}: late client received (${lateCounts[topic] ?? 0} in its first 2.5 s)`, (lateCounts[topic] ?? 0) >= 100, `${lateCounts[topic]}`);
+  // About `perSecond` a second over a run of run_s seconds.
+  check(`${topic}: ${n} messages decoded by the first client`, n >= 0.5 * perSecond * run_s && n <= 1.01 * perSecond * run_s + 10, `${n}`);
+  check(`${topic}: late client received (${lateCounts[topic] ?? 0} in its first 2.5 s)`, (lateCounts[topic] ?? 0) >= perSecond, `${lateCounts[topic]}`);
 }
 check("the last truth the first client saw is near the run's end", first.lastTick["/plant/truth"] >= summary.ticks - 100, `${first.lastTick["/plant/truth"]} of ${summary.ticks}`);
 for (const c of [first, late]) {
   check(`${c.name}: ticks increase on every topic`, c.disorder.length === 0, c.disorder.slice(0, 3).join("; "));
   check(`${c.name}: every value finite`, c.nonFinite.length === 0, c.nonFinite.slice(0, 3).join("; "));
 }
-check("the first client got the run's simulated time", first.times >= 50 * run_s, `${first.times}`);
+check("the first client got the run's simulated time", first.times >= 0.5 * perSecond * run_s, `${first.times}`);
+// At 1 kHz a topic the stalled client's share (~10 MB over the run) is more than the kernel's
+// socket buffers hold, so its outbox overflows and the server drops its oldest messages; at
+// 100 Hz the buffers absorb it all.
+if (rate >= 1000) {
+  check("the stalled client's outbox overflowed, and the summary says so", summary.live.outbox_overflows >= 1, JSON.stringify(summary.live));
+}
+const lost = Object.values(summary.live.lost).reduce((a, b) => a + b, 0);
+check(`the bridge received every sample published (${lost} not received)`, lost === 0, JSON.stringify(summary.live.lost));
 check("the first client got /stack/log in the Log schema", first.logs.some((m) => m.includes("run stopped")), JSON.stringify(first.logs));
 console.log(`${passed} checks passed, ${failed} failed`);
 process.exit(failed === 0 ? 0 : 1);
