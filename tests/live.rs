@@ -32,7 +32,7 @@ fn assert_same_run(run: &serde_json::Value, sim: &serde_json::Value) {
 }
 
 #[test]
-fn lockstep_with_a_live_view_equals_sim_and_the_bridge_receives_everything() {
+fn lockstep_with_a_live_view_equals_sim_and_without_a_client_the_bridge_takes_nothing() {
     let address = format!("127.0.0.1:{}", free_port());
     let run = slipstream(&[
         "run",
@@ -63,18 +63,15 @@ fn lockstep_with_a_live_view_equals_sim_and_the_bridge_receives_everything() {
     let live = &run["live"];
     assert_eq!(live["url"], format!("ws://{address}"));
     assert_eq!(live["rate_hz"], 100.0);
-    assert_eq!(live["received"], run["published"], "{live}");
-    assert!(
-        live["lost"].as_object().unwrap().values().all(|n| n == 0),
-        "{live}"
-    );
-    // No client: nothing forwarded.
+    // No client: the bridge subscribed to nothing, took nothing and forwarded nothing.
     assert_eq!(live["connections"], 0);
-    assert!(live["forwarded"]
-        .as_object()
-        .unwrap()
-        .values()
-        .all(|n| n == 0));
+    for counts in ["received", "forwarded", "lost"] {
+        let counts = live[counts].as_object().unwrap();
+        assert!(
+            !counts.is_empty() && counts.values().all(|n| n == 0),
+            "{live}"
+        );
+    }
     assert!(live.get("died").is_none());
 }
 

@@ -1,8 +1,11 @@
 //! The live bridge: reads every channel of a running stack and serves it over the Foxglove
 //! WebSocket protocol, with the schemas and encoding of the recordings, so the shipped Foxglove
-//! layout works on a live run as on a file. It only observes: like every observer it drains at
-//! its own pace and nothing wakes it, and a slow client loses messages in its own outbox (the server drops
-//! the oldest) without the stack waiting. On SIGTERM it drains, stops and prints its counts.
+//! layout works on a live run as on a file. It only observes, and only while someone watches:
+//! it subscribes to the stack's channels when the first client connects and lets go of them
+//! when the last one leaves, so with no client it costs the loop nothing. Like every observer
+//! it drains at its own pace and nothing wakes it; a slow client loses messages in its own
+//! outbox (the server drops the oldest) without the stack waiting. On SIGTERM it drains,
+//! stops and prints its counts.
 
 use anyhow::{Context as _, Result};
 use clap::Parser;
@@ -71,6 +74,9 @@ struct Relay {
     pace: Pace,
     received: u64,
     forwarded: u64,
+    /// The last tick received since the bridge subscribed, and the ticks missing after it.
+    last_tick: Option<u64>,
+    gaps: u64,
 }
 
 impl Relay {
@@ -100,6 +106,11 @@ fn drain<T: ipc::Topic>(
     let now = Instant::now();
     while let Some(s) = sub.receive()? {
         any = true;
+        let tick = s.payload().tick();
+        if let Some(last) = relay.last_tick {
+            relay.gaps += tick.saturating_sub(last + 1);
+        }
+        relay.last_tick = Some(tick);
         let t_ns = s.payload().t_ns();
         if relay.offer(now, start_epoch_ns + t_ns, |out| s.payload().write_cdr(out)) {
             on_forward(t_ns);
@@ -146,6 +157,8 @@ fn run(args: &Args) -> Result<LiveReport> {
             pace,
             received: 0,
             forwarded: 0,
+            last_tick: None,
+            gaps: 0,
         });
     }
     let clients = Arc::new(Clients::default());
@@ -159,23 +172,42 @@ fn run(args: &Args) -> Result<LiveReport> {
         .with_context(|| format!("cannot listen on {}", args.bind))?;
 
     let stack = Stack::supervised(&args.namespace, "live")?;
-    let (m, t, e, c, ti, l) = stack.subscribe_all()?;
     // Ready: the launcher starts the services once it reads this line.
     println!("listening on {}", args.bind.url());
     let start = args.start_epoch_ns;
     let [rm, rt, re, rc, rti, rl] = relays.as_mut_slice() else {
         unreachable!("one relay per channel");
     };
+    // Subscribed only while a client is connected.
+    let mut channels: Option<ipc::AllChannels> = None;
+    // Ticks the plant skipped after overruns (not lost), from the timings received.
+    let mut skipped = 0u64;
     loop {
         let finishing = stack.termination_requested();
-        loop {
-            let mut any = drain(&m, rm, start, |_| ())?;
+        let watched = clients.now.load(Ordering::Relaxed) > 0;
+        if watched && channels.is_none() {
+            channels = Some(stack.subscribe_all()?);
+            for relay in [&mut *rm, &mut *rt, &mut *re, &mut *rc, &mut *rti] {
+                relay.last_tick = None;
+            }
+        }
+        while let Some((m, t, e, c, ti, l)) = &channels {
+            let mut any = drain(m, rm, start, |_| ())?;
             // The run's simulated time goes out with the truth.
-            any |= drain(&t, rt, start, |t_ns| server.broadcast_time(start + t_ns))?;
-            any |= drain(&e, re, start, |_| ())?;
-            any |= drain(&c, rc, start, |_| ())?;
-            any |= drain(&ti, rti, start, |_| ())?;
+            any |= drain(t, rt, start, |t_ns| server.broadcast_time(start + t_ns))?;
+            any |= drain(e, re, start, |_| ())?;
+            any |= drain(c, rc, start, |_| ())?;
             let now = Instant::now();
+            while let Some(s) = ti.receive()? {
+                any = true;
+                let timing = *s.payload();
+                skipped += timing.skipped_ticks;
+                if let Some(last) = rti.last_tick {
+                    rti.gaps += timing.tick.saturating_sub(last + 1);
+                }
+                rti.last_tick = Some(timing.tick);
+                rti.offer(now, start + timing.t_ns, |out| timing.write_cdr(out));
+            }
             while let Some(s) = l.receive()? {
                 any = true;
                 let log = *s.payload();
@@ -187,6 +219,10 @@ fn run(args: &Args) -> Result<LiveReport> {
         }
         if finishing {
             break;
+        }
+        if !watched && channels.is_some() {
+            // Drained above: let go until the next client.
+            channels = None;
         }
         std::thread::sleep(POLL);
     }
@@ -208,9 +244,16 @@ fn run(args: &Args) -> Result<LiveReport> {
             .zip(relays.iter().map(f))
             .collect()
     };
+    let lost = TOPICS
+        .iter()
+        .zip(&relays)
+        .filter(|(topic, _)| **topic != Log::TOPIC)
+        .map(|(topic, r)| (topic.to_string(), r.gaps.saturating_sub(skipped)))
+        .collect();
     Ok(LiveReport {
         received: counts(|r| r.received),
         forwarded: counts(|r| r.forwarded),
+        lost,
         connections: clients.connections.load(Ordering::Relaxed),
         peak_clients: clients.peak.load(Ordering::Relaxed),
         outbox_overflows: overflows.load(Ordering::Relaxed),

@@ -104,6 +104,9 @@ pub struct LiveReport {
     pub received: BTreeMap<String, u64>,
     /// Samples handed to the server per topic (after the rate limit).
     pub forwarded: BTreeMap<String, u64>,
+    /// Ticks missing per topic from what the bridge received while it was subscribed (it fell
+    /// behind and its queue overflowed), less those the plant skipped after overruns.
+    pub lost: BTreeMap<String, u64>,
     /// Clients that connected over the run.
     pub connections: u64,
     /// The most clients connected at once.

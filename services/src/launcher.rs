@@ -65,12 +65,12 @@ pub struct LiveSummary {
     /// The URL clients connected to.
     pub url: String,
     pub rate_hz: f64,
-    /// Samples the bridge received per topic.
+    /// Samples the bridge received per topic: it takes them only while a client is connected.
     pub received: BTreeMap<String, u64>,
     /// Samples it handed to its clients per topic.
     pub forwarded: BTreeMap<String, u64>,
-    /// Samples published that the bridge never received (it fell behind in realtime); empty
-    /// when it died.
+    /// Ticks missing per topic from what it received while a client was connected (it fell
+    /// behind and its queue overflowed); empty when it died.
     pub lost: BTreeMap<String, u64>,
     pub connections: u64,
     pub peak_clients: u64,
@@ -457,31 +457,19 @@ fn summarise(
     })
 }
 
-/// The live view's summary: what the bridge reported (nothing, if it died) against what was
-/// published.
+/// The live view's summary: what the bridge reported (nothing, if it died).
 fn live_summary(
     live: &LiveOptions,
     report: Option<LiveReport>,
     died: Option<String>,
-    published: &BTreeMap<String, u64>,
 ) -> LiveSummary {
-    // Without a report (the bridge died) nobody knows what it had received: nothing is counted.
-    let lost = report.as_ref().map_or_else(BTreeMap::new, |report| {
-        published
-            .iter()
-            .map(|(topic, n)| {
-                let got = report.received.get(topic).copied().unwrap_or(0);
-                (topic.clone(), n.saturating_sub(got))
-            })
-            .collect()
-    });
     let report = report.unwrap_or_default();
     LiveSummary {
         url: live.address.url(),
         rate_hz: live.rate_hz,
         received: report.received,
         forwarded: report.forwarded,
-        lost,
+        lost: report.lost,
         connections: report.connections,
         peak_clients: report.peak_clients,
         outbox_overflows: report.outbox_overflows,
@@ -532,8 +520,9 @@ pub fn launch(spec: &RunSpec, options: LaunchOptions) -> Result<StackSummary> {
     };
     ready_rx.recv().context("observer thread")??;
 
-    // The launcher's observer, the recorder, the live view.
-    let observers = 1 + usize::from(options.record.is_some()) + usize::from(options.live.is_some());
+    // The launcher's observer and the recorder (the live view subscribes only while a client
+    // watches, so the plant does not wait for it).
+    let observers = 1 + usize::from(options.record.is_some());
     let mut children: Vec<(Role, Child)> = Vec::new();
     if let (Some(out), Some(binary)) = (&options.record, &recorder_binary) {
         let manifest = Manifest::new(spec, &config, options.mode, start_epoch_ns);
@@ -619,7 +608,7 @@ pub fn launch(spec: &RunSpec, options: LaunchOptions) -> Result<StackSummary> {
             }
             None => None,
         };
-        summary.live = Some(live_summary(live, report, live_died, &summary.published));
+        summary.live = Some(live_summary(live, report, live_died));
     }
     Ok(summary)
 }

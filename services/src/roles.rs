@@ -27,9 +27,9 @@ pub struct ServiceArgs {
     /// What the realtime plant does after a stall.
     #[arg(long, value_enum, default_value = "skip")]
     pub overrun: Overrun,
-    /// Processes that read every channel at their own pace (the launcher's observer, the
-    /// recorder, the live view). Nothing wakes them: they drain every few milliseconds, so no
-    /// process of the loop spends a system call a tick on them.
+    /// Processes that read every channel from the first tick, at their own pace (the
+    /// launcher's observer, the recorder). Nothing wakes them: they drain every few
+    /// milliseconds, so no process of the loop spends a system call a tick on them.
     #[arg(long, default_value_t = 1)]
     pub observers: usize,
 }

@@ -164,5 +164,28 @@ if (rate >= 1000) {
 const lost = Object.values(summary.live.lost).reduce((a, b) => a + b, 0);
 check(`the bridge received every sample published (${lost} not received)`, lost === 0, JSON.stringify(summary.live.lost));
 check("the first client got /stack/log in the Log schema", first.logs.some((m) => m.includes("run stopped")), JSON.stringify(first.logs));
+// Lockstep with a client watching: the run equals sim bit for bit. A minute of simulated time
+// (a few seconds in lockstep), so that the client is there for most of it.
+{
+  const long = "benches/realtime-60s.toml";
+  const longSim = JSON.parse(
+    execFileSync(slipstream, ["sim", "--scenario", long, "--estimator", "kal", "--json"], { encoding: "utf8" }),
+  );
+  const lockstep = spawn(
+    slipstream,
+    ["run", "--scenario", long, "--estimator", "kal", "--no-record", "--live", `127.0.0.1:${port}`, "--live-rate", String(rate), "--json"],
+    { stdio: ["ignore", "pipe", "inherit"] },
+  );
+  let out = "";
+  lockstep.stdout.on("data", (d) => (out += d));
+  const exited = new Promise((resolve) => lockstep.on("exit", resolve));
+  const watcher = await connect("lockstep client");
+  const code = await exited;
+  const run = JSON.parse(out);
+  const differing = Object.keys(longSim).filter((key) => JSON.stringify(run[key]) !== JSON.stringify(longSim[key]));
+  check("lockstep with a client watching: the run equals sim in every field", code === 0 && differing.length === 0, differing.join(", "));
+  check(`the lockstep client received (${run.live.connections} connection(s), ${Object.values(run.live.forwarded).reduce((a, b) => a + b, 0)} forwarded)`, run.live.connections >= 1 && Object.values(watcher.counts).reduce((a, b) => a + b, 0) > 0, JSON.stringify(run.live));
+  watcher.client.close();
+}
 console.log(`${passed} checks passed, ${failed} failed`);
 process.exit(failed === 0 ? 0 : 1);
