@@ -42,6 +42,9 @@ struct Args {
 /// Pause between drains: 2 samples a topic in realtime, a few dozen in lockstep, far inside
 /// the subscribers' queues.
 const POLL: Duration = Duration::from_millis(2);
+/// Pause between looks for a client while nobody watches (how long a new client may wait for
+/// its first message, at most).
+const IDLE: Duration = Duration::from_millis(50);
 
 /// How long the server stays up after the last drain, for the clients to get what is queued.
 const LINGER: Duration = Duration::from_millis(200);
@@ -224,7 +227,9 @@ fn run(args: &Args) -> Result<LiveReport> {
             // Drained above: let go until the next client.
             channels = None;
         }
-        std::thread::sleep(POLL);
+        // Unwatched, look for a client now and then only: a wake-up every 2 ms would take the
+        // loop's core from it for nothing.
+        std::thread::sleep(if channels.is_some() { POLL } else { IDLE });
     }
     // The last samples (the run's end, its last log line) are still in the clients' outboxes.
     std::thread::sleep(LINGER);
