@@ -15,7 +15,7 @@ use slipstream_ipc::{self as ipc, Stack, Sub};
 use slipstream_live::{OutboxNotices, Pace};
 use slipstream_recorder::{log_cdr, CHANNELS};
 use slipstream_run::{LiveAddress, LiveReport, Mode};
-use slipstream_schemas::{Log, Sample as _, TOPICS};
+use slipstream_schemas::{Log, Sample as _, Timing, TOPICS};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -99,16 +99,19 @@ impl Relay {
     }
 }
 
+/// Takes everything queued on `sub` and offers it to `relay`; `seen` gets each sample, and
+/// `on_forward` the simulated time of each one forwarded. Returns whether there was any.
 fn drain<T: ipc::Topic>(
     sub: &Sub<T>,
     relay: &mut Relay,
     start_epoch_ns: u64,
-    mut on_forward: impl FnMut(u64),
+    (mut seen, mut on_forward): (impl FnMut(&T), impl FnMut(u64)),
 ) -> Result<bool> {
     let mut any = false;
     let now = Instant::now();
     while let Some(s) = sub.receive()? {
         any = true;
+        seen(s.payload());
         let tick = s.payload().tick();
         if let Some(last) = relay.last_tick {
             relay.gaps += tick.saturating_sub(last + 1);
@@ -195,22 +198,15 @@ fn run(args: &Args) -> Result<LiveReport> {
             }
         }
         while let Some((m, t, e, c, ti, l)) = &channels {
-            let mut any = drain(m, rm, start, |_| ())?;
+            let mut any = drain(m, rm, start, (|_: &_| (), |_| ()))?;
             // The run's simulated time goes out with the truth.
-            any |= drain(t, rt, start, |t_ns| server.broadcast_time(start + t_ns))?;
-            any |= drain(e, re, start, |_| ())?;
-            any |= drain(c, rc, start, |_| ())?;
+            let time = |t_ns| server.broadcast_time(start + t_ns);
+            any |= drain(t, rt, start, (|_: &_| (), time))?;
+            any |= drain(e, re, start, (|_: &_| (), |_| ()))?;
+            any |= drain(c, rc, start, (|_: &_| (), |_| ()))?;
+            let skips = |timing: &Timing| skipped += timing.skipped_ticks;
+            any |= drain(ti, rti, start, (skips, |_| ()))?;
             let now = Instant::now();
-            while let Some(s) = ti.receive()? {
-                any = true;
-                let timing = *s.payload();
-                skipped += timing.skipped_ticks;
-                if let Some(last) = rti.last_tick {
-                    rti.gaps += timing.tick.saturating_sub(last + 1);
-                }
-                rti.last_tick = Some(timing.tick);
-                rti.offer(now, start + timing.t_ns, |out| timing.write_cdr(out));
-            }
             while let Some(s) = l.receive()? {
                 any = true;
                 let log = *s.payload();

@@ -47,10 +47,14 @@ impl ServiceArgs {
 /// it waits for, so they block at once. `SLIPSTREAM_SPIN_US` overrides both (the scheduling
 /// study's knob).
 fn spin(mode: Mode) -> Duration {
-    if let Some(us) = std::env::var("SLIPSTREAM_SPIN_US")
-        .ok()
-        .and_then(|v| v.parse().ok())
-    {
+    // Read once: this is asked every tick.
+    static STUDY: std::sync::OnceLock<Option<u64>> = std::sync::OnceLock::new();
+    let study = STUDY.get_or_init(|| {
+        std::env::var("SLIPSTREAM_SPIN_US")
+            .ok()
+            .and_then(|v| v.parse().ok())
+    });
+    if let Some(us) = *study {
         return Duration::from_micros(us);
     }
     match mode {

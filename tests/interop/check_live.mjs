@@ -129,11 +129,13 @@ check("the run exits 0", code === 0, `exit code ${code}`);
 const summary = JSON.parse(stdout);
 const run_s = summary.stop_time_s;
 check(`the run ends on time (${wall_s.toFixed(1)} s of wall time for ${run_s.toFixed(1)} s simulated)`, wall_s < run_s + 8, `${wall_s} s`);
-if (summary.deadline_misses === 0) {
-  check("with no deadline miss, the stop distance equals sim's", summary.stop_distance_m === sim.stop_distance_m, `${summary.stop_distance_m} vs ${sim.stop_distance_m}`);
+// A miss holds the last command, and an overrun (a host stall) skips ticks with it held: only
+// a run with neither must equal sim exactly.
+if (summary.deadline_misses === 0 && summary.overruns === 0) {
+  check("with no deadline miss and no overrun, the stop distance equals sim's", summary.stop_distance_m === sim.stop_distance_m, `${summary.stop_distance_m} vs ${sim.stop_distance_m} (fallback ticks ${summary.fallback_ticks} vs ${sim.fallback_ticks})`);
 } else {
   const off = Math.abs(summary.stop_distance_m - sim.stop_distance_m) / sim.stop_distance_m;
-  check(`with ${summary.deadline_misses} deadline misses, the stop distance is within 0.5 % of sim's`, off < 0.005, `${summary.stop_distance_m} vs ${sim.stop_distance_m}`);
+  check(`with ${summary.deadline_misses} deadline misses and ${summary.overruns} overruns, the stop distance is within 0.5 % of sim's`, off < 0.005, `${summary.stop_distance_m} vs ${sim.stop_distance_m}`);
 }
 check("the summary counts the three clients", summary.live.connections >= 3 && summary.live.peak_clients >= 3, JSON.stringify(summary.live));
 
