@@ -252,14 +252,14 @@ fn run_stack(args: RunArgs) -> Result<()> {
         text += &format!(
             "live view    {}: {} client connection(s), at most {} at once; {} samples forwarded at ≤ {} Hz a topic, {} not received; bridge CPU {:.2} s ({:.1} % of a core){}\n",
             live.url,
-            live.connections,
-            live.peak_clients,
-            sum(&live.forwarded),
+            live.report.connections,
+            live.report.peak_clients,
+            sum(&live.report.forwarded),
             live.rate_hz,
-            sum(&live.lost),
-            live.cpu_s,
+            sum(&live.report.lost),
+            live.report.cpu_s,
             100.0 * live.cpu_share,
-            match (&live.died, live.outbox_overflows) {
+            match (&live.died, live.report.outbox_overflows) {
                 (Some(d), _) => format!("; {d}, the run went on without it"),
                 (None, 0) => String::new(),
                 (None, _) => "; a client fell behind and the server dropped its oldest messages".to_owned(),

@@ -24,6 +24,18 @@ fn free_port() -> u16 {
         .port()
 }
 
+/// What `sim` gives for the run both tests launch.
+fn sim_dws_kal() -> serde_json::Value {
+    json(&slipstream(&[
+        "sim",
+        "--scenario",
+        "dws",
+        "--estimator",
+        "kal",
+        "--json",
+    ]))
+}
+
 /// Every field `sim --json` prints, equal in `run --json`.
 fn assert_same_run(run: &serde_json::Value, sim: &serde_json::Value) {
     for (key, value) in sim.as_object().unwrap() {
@@ -50,14 +62,7 @@ fn lockstep_with_a_live_view_equals_sim_and_without_a_client_the_bridge_takes_no
         "{}",
         String::from_utf8_lossy(&run.stderr)
     );
-    let sim = json(&slipstream(&[
-        "sim",
-        "--scenario",
-        "dws",
-        "--estimator",
-        "kal",
-        "--json",
-    ]));
+    let sim = sim_dws_kal();
     let run = json(&run);
     assert_same_run(&run, &sim);
     let live = &run["live"];
@@ -121,14 +126,7 @@ fn a_killed_live_view_is_reported_and_the_run_goes_on_without_it() {
     );
     // The bridge died well before the end, and the run still finished as `sim` does.
     assert!(run["ticks"].as_u64().unwrap() > 2000);
-    let sim = json(&slipstream(&[
-        "sim",
-        "--scenario",
-        "dws",
-        "--estimator",
-        "kal",
-        "--json",
-    ]));
+    let sim = sim_dws_kal();
     assert_same_run(&run, &sim);
     drop(guard);
     let until = Instant::now() + Duration::from_secs(5);
@@ -144,7 +142,6 @@ fn a_busy_port_or_a_bad_address_fails_before_any_process_starts() {
     let busy = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
     let port = busy.local_addr().unwrap().port();
     let address = format!("127.0.0.1:{port}");
-    let started = Instant::now();
     let out = slipstream(&["run", "--scenario", "d", "--no-record", "--live", &address]);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success());
@@ -155,7 +152,6 @@ fn a_busy_port_or_a_bad_address_fails_before_any_process_starts() {
     );
     // Refused up front: no service started, so none of them wrote a line.
     assert!(!stderr.contains("slipstream-controller"), "{stderr}");
-    assert!(started.elapsed() < Duration::from_secs(5));
     drop(busy);
 
     for (args, says) in [

@@ -80,6 +80,8 @@ struct Relay {
     /// The last tick received since the bridge subscribed, and the ticks missing after it.
     last_tick: Option<u64>,
     gaps: u64,
+    /// The message being forwarded, kept between samples.
+    message: Vec<u8>,
 }
 
 impl Relay {
@@ -90,10 +92,10 @@ impl Relay {
         if !self.pace.admit(now) || !self.channel.has_sinks() {
             return false;
         }
-        let mut message = Vec::with_capacity(256);
-        encode(&mut message);
+        self.message.clear();
+        encode(&mut self.message);
         self.channel
-            .log_with_meta(&message, PartialMetadata::with_log_time(log_time));
+            .log_with_meta(&self.message, PartialMetadata::with_log_time(log_time));
         self.forwarded += 1;
         true
     }
@@ -165,6 +167,7 @@ fn run(args: &Args) -> Result<LiveReport> {
             forwarded: 0,
             last_tick: None,
             gaps: 0,
+            message: Vec::with_capacity(512),
         });
     }
     let clients = Arc::new(Clients::default());

@@ -65,20 +65,11 @@ pub struct LiveSummary {
     /// The URL clients connected to.
     pub url: String,
     pub rate_hz: f64,
-    /// Samples the bridge received per topic: it takes them only while a client is connected.
-    pub received: BTreeMap<String, u64>,
-    /// Samples it handed to its clients per topic.
-    pub forwarded: BTreeMap<String, u64>,
-    /// Ticks missing per topic from what it received while a client was connected (it fell
-    /// behind and its queue overflowed); empty when it died.
-    pub lost: BTreeMap<String, u64>,
-    pub connections: u64,
-    pub peak_clients: u64,
-    /// Times a slow client's outbox overflowed and the server dropped its oldest messages
-    /// (Foxglove's SDK reports it at most once every 30 s and counts no messages).
-    pub outbox_overflows: u64,
-    /// The bridge's CPU time [s] and its share of the bridge's life (1.0 = one core).
-    pub cpu_s: f64,
+    /// What the bridge reported when it ended (all zero and empty if it died). It takes samples
+    /// only while a client is connected.
+    #[serde(flatten)]
+    pub report: LiveReport,
+    /// The bridge's CPU time as a share of its life (1.0 = one core).
     pub cpu_share: f64,
     /// How the bridge died, if it did: the run went on without its live view.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -464,21 +455,16 @@ fn live_summary(
     died: Option<String>,
 ) -> LiveSummary {
     let report = report.unwrap_or_default();
+    let cpu_share = if report.wall_s > 0.0 {
+        report.cpu_s / report.wall_s
+    } else {
+        0.0
+    };
     LiveSummary {
         url: live.address.url(),
         rate_hz: live.rate_hz,
-        received: report.received,
-        forwarded: report.forwarded,
-        lost: report.lost,
-        connections: report.connections,
-        peak_clients: report.peak_clients,
-        outbox_overflows: report.outbox_overflows,
-        cpu_s: report.cpu_s,
-        cpu_share: if report.wall_s > 0.0 {
-            report.cpu_s / report.wall_s
-        } else {
-            0.0
-        },
+        report,
+        cpu_share,
         died,
     }
 }
