@@ -1,7 +1,9 @@
-"""``python -m slipstream_dask SCHEDULER SPEC --shards N [--out DIR]``: a sweep on a cluster.
+"""``slipstream-dask SCHEDULER SPEC --shards N [--out DIR]``: a sweep on a cluster.
 
-Start the cluster with Dask's own commands: ``dask scheduler`` on one host, ``dask worker
-tcp://HOST:8786`` on each worker host (or dask-jobqueue / dask-kubernetes).
+Every host of the cluster installs this package (``pip install './python[dask]'``), so the
+scheduler, the workers and this driver share one environment; then the cluster is started with
+Dask's own commands: ``dask scheduler`` on one host, ``dask worker tcp://HOST:8786`` on each
+worker host (or dask-jobqueue / dask-kubernetes).
 """
 
 import argparse
@@ -13,7 +15,7 @@ from . import sweep
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(prog="python -m slipstream_dask")
+    parser = argparse.ArgumentParser(prog="slipstream-dask")
     parser.add_argument("scheduler", help="address of the Dask scheduler, e.g. tcp://host:8786")
     parser.add_argument("spec", help="the sweep spec, a path valid on every worker")
     parser.add_argument("--shards", type=int, required=True, help="Dask tasks to split the runs into")
