@@ -178,7 +178,7 @@ fn main() {
         slipstream_schemas::VariantCode::Rls,
         slipstream_schemas::VariantCode::Kal,
     ] {
-        let spec = slipstream_services::RunSpec::new("s", estimator);
+        let spec = slipstream_run::RunSpec::new("s", estimator);
         let s = slipstream_services::launch(&spec, slipstream_services::LaunchOptions::default())
             .unwrap();
         println!(

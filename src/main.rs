@@ -53,7 +53,7 @@ enum Command {
     Sweep(sweep::SweepArgs),
     /// List the scenario suite.
     Scenarios,
-    /// Train mlp-s and mlp-d on the dataset of SPEC §8 and write their weights and card.
+    /// Train mlp-s and mlp-d on the paper's dataset (docs/learning.md) and write their weights and card.
     #[cfg(feature = "train")]
     Train(train::TrainArgs),
     /// Train the networks (this build has no training: rebuild with `--features train`).

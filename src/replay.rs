@@ -2,8 +2,9 @@
 
 use crate::emit;
 use anyhow::{bail, Context, Result};
-use indicatif::{ProgressBar, ProgressStyle};
+use indicatif::ProgressBar;
 use slipstream_replay::{replay_files, Progress, ReplayOptions};
+use slipstream_report::ReplayFigures;
 use slipstream_schemas::VariantCode;
 use std::path::PathBuf;
 
@@ -72,14 +73,7 @@ pub fn run(args: ReplayArgs) -> Result<()> {
     for dir in [&args.out, &args.plot].into_iter().flatten() {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     }
-    let bar = ProgressBar::new(0);
-    bar.set_style(
-        ProgressStyle::with_template(
-            "{elapsed_precise} [{bar:32}] {human_pos}/{human_len} ticks, {per_sec} {msg}",
-        )
-        .unwrap_or_else(|_| ProgressStyle::default_bar())
-        .progress_chars("=> "),
-    );
+    let bar = slipstream_report::progress_bar(0, "{human_pos}/{human_len} ticks, {per_sec} {msg}");
     let options = ReplayOptions {
         out: args.out.clone(),
         plot: args.plot.clone(),
@@ -87,7 +81,13 @@ pub fn run(args: ReplayArgs) -> Result<()> {
         threads: args.threads,
     };
     let started = std::time::Instant::now();
-    let report = replay_files(&args.files, &variants, &options, &Bar(bar.clone()));
+    let report = replay_files(
+        &args.files,
+        &variants,
+        &options,
+        &Bar(bar.clone()),
+        &ReplayFigures,
+    );
     bar.finish_and_clear();
     let elapsed = started.elapsed().as_secs_f64();
 

@@ -68,7 +68,7 @@ fn ground_truth_set_point_stops_within_5_percent_of_ideal() {
 
 #[test]
 fn default_gains_beat_the_authors_gains() {
-    // SPEC §9: the authors' gains stop 4–6 % long; the default profile was chosen to do better.
+    // docs/controller.md#profiles: the authors' gains stop 4–6 % long; the default profile was chosen to do better.
     for (name, surface) in UNIFORM {
         let mut authors = config(name, VariantCode::Gt);
         authors.controller_profile = ControllerProfile::AUTHORS;

@@ -1,7 +1,9 @@
 //! The crate graph keeps its promises: the main build links no training stack, replay links no
 //! IPC, the recorder links the IPC layer and not the services, the algorithm libraries link no
 //! simulator, only the IPC layer (and the sample types' derive) names iceoryx2, and only the
-//! live bridge, outside the default build, links Foxglove's SDK (and tokio with it).
+//! live bridge, outside the default build, links Foxglove's SDK (and tokio with it), and the
+//! workspace is layered by folder — schemas, then `libs/`, then the run, then the processes and
+//! offline tools, then `studies/`, then the command — with no dependency running back up.
 
 use std::process::Command;
 
@@ -111,5 +113,93 @@ fn only_the_ipc_layer_names_iceoryx2() {
             crate_name == "slipstream-ipc" || crate_name == "slipstream-schemas",
             "{crate_name} depends on iceoryx2 directly: {dependents:?}"
         );
+    }
+}
+
+/// The layer of a workspace crate, from its folder (bottom up).
+fn layer(manifest_dir: &str) -> (usize, &'static str) {
+    let first = manifest_dir.split('/').next().unwrap_or("");
+    match first {
+        "schemas" => (0, "schemas"),
+        "libs" => (1, "libs/ (algorithms)"),
+        "scenarios" | "sim" | "run" => (2, "the run (scenarios, sim, run)"),
+        "ipc" | "services" | "recorder" | "replay" | "live" => (
+            3,
+            "processes and offline tools (ipc, services, recorder, replay, live)",
+        ),
+        "studies" => (4, "studies/"),
+        "" => (5, "the command"),
+        other => panic!("{manifest_dir}: a crate in `{other}/`, which has no layer here yet"),
+    }
+}
+
+#[test]
+fn no_dependency_runs_back_up_a_layer() {
+    let out = Command::new(env!("CARGO"))
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .args([
+            "metadata",
+            "--no-deps",
+            "--offline",
+            "--format-version",
+            "1",
+        ])
+        .output()
+        .expect("cargo metadata runs");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let metadata: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let root = metadata["workspace_root"].as_str().unwrap().to_owned();
+    let packages = metadata["packages"].as_array().unwrap();
+    let dir_of = |manifest: &str| -> String {
+        let dir = std::path::Path::new(manifest).parent().unwrap();
+        dir.strip_prefix(&root)
+            .unwrap()
+            .to_string_lossy()
+            .into_owned()
+    };
+    let layers: std::collections::BTreeMap<String, (usize, &str, String)> = packages
+        .iter()
+        .map(|p| {
+            let dir = dir_of(p["manifest_path"].as_str().unwrap());
+            let (n, name) = layer(&dir);
+            (p["name"].as_str().unwrap().to_owned(), (n, name, dir))
+        })
+        .collect();
+    assert!(layers.len() >= 15, "{layers:?}");
+    let mut back_up = Vec::new();
+    for p in packages {
+        let name = p["name"].as_str().unwrap();
+        let (own, own_layer, dir) = &layers[name];
+        for dep in p["dependencies"].as_array().unwrap() {
+            // Normal and build dependencies; a test may use what sits above it.
+            if dep["kind"].as_str() == Some("dev") {
+                continue;
+            }
+            let Some((theirs, their_layer, their_dir)) = layers.get(dep["name"].as_str().unwrap())
+            else {
+                continue;
+            };
+            if theirs > own {
+                back_up.push(format!(
+                    "{name} ({dir}, {own_layer}) depends on {} ({their_dir}, {their_layer})",
+                    dep["name"]
+                ));
+            }
+        }
+    }
+    assert!(
+        back_up.is_empty(),
+        "dependencies that run back up a layer:\n{}",
+        back_up.join("\n")
+    );
+    // The algorithms in particular: only each other and the sample types.
+    for (name, (n, _, dir)) in &layers {
+        if *n == 1 {
+            assert!(dir.starts_with("libs/"), "{name} in {dir}");
+        }
     }
 }

@@ -1,4 +1,4 @@
-//! The suite loads as SPEC §10 describes it, and each class of bad file gets a located error.
+//! The suite loads as docs/scenarios.md#the-suite describes it, and each class of bad file gets a located error.
 
 use slipstream_plant::Basis;
 use slipstream_scenarios::{builtin, load, parse, suite, ScenarioError, SUITE};

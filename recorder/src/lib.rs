@@ -1,4 +1,4 @@
-//! The MCAP flight recorder (SPEC §11): every channel as `ros2msg` schema + `cdr` message.
+//! The MCAP flight recorder (docs/recording.md#schemas-and-encodings): every channel as `ros2msg` schema + `cdr` message.
 //!
 //! A sample's message is the CDR header followed by the sample's raw bytes — no per-field
 //! encoding — except `/stack/log`, which is written as `rcl_interfaces/msg/Log` so that

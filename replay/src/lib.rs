@@ -7,7 +7,6 @@
 //! come from the run arguments in the recording's manifest, so replaying the variant a file was
 //! recorded with reproduces its `/estimator/estimate` bit for bit ([`verify`]).
 
-pub mod plot;
 mod read;
 
 pub use read::{parse, read, ReadError, Recording};
@@ -302,12 +301,34 @@ pub fn write_mcap(recording: &Recording, series: &[Series], out: &Path) -> Resul
     Ok(())
 }
 
+/// Draws a replayed file's figure. Replay computes, the studies' figures draw: the command
+/// passes its figure writer, and a caller that plots nothing passes [`NoFigures`].
+pub trait Figures: Sync {
+    /// λ*, and each series' λ̂* (with its σ band), over the recording's time.
+    fn time_response(
+        &self,
+        out: &Path,
+        title: &str,
+        recording: &Recording,
+        series: &[Series],
+    ) -> Result<()>;
+}
+
+/// For callers that draw nothing (`ReplayOptions::plot` unset).
+pub struct NoFigures;
+
+impl Figures for NoFigures {
+    fn time_response(&self, out: &Path, _: &str, _: &Recording, _: &[Series]) -> Result<()> {
+        bail!("{}: this caller draws no figures", out.display())
+    }
+}
+
 /// Options of [`replay_files`].
 #[derive(Debug, Clone, Default)]
 pub struct ReplayOptions {
     /// Write `<stem>.replay.mcap` per input here (`<stem>-N` where two inputs share a stem).
     pub out: Option<PathBuf>,
-    /// Draw `<stem>.svg` per input here.
+    /// Draw `<stem>.svg` per input here, with the [`Figures`] given to [`replay_files`].
     pub plot: Option<PathBuf>,
     /// Also check each file's own variant against its recorded estimates.
     pub verify: bool,
@@ -375,13 +396,10 @@ pub fn replay_files(
     variants: &[VariantCode],
     options: &ReplayOptions,
     progress: &dyn Progress,
+    figures: &dyn Figures,
 ) -> Report {
-    let threads = if options.threads == 0 {
-        std::thread::available_parallelism().map_or(1, |n| n.get())
-    } else {
-        options.threads
-    }
-    .min(files.len().max(1));
+    // rayon's own meaning of 0: one thread per core.
+    let threads = options.threads;
     // Output names: the input's stem, numbered where two inputs share one.
     let stems: Vec<String> = files
         .iter()
@@ -409,7 +427,9 @@ pub fn replay_files(
             let mut report = Report::default();
             report.errors.push(FileError {
                 file: String::new(),
-                error: format!("cannot start {threads} replay threads: {e}"),
+                error: format!(
+                    "cannot start the replay's threads ({threads}; 0 is one per core): {e}"
+                ),
             });
             return report;
         }
@@ -423,7 +443,7 @@ pub fn replay_files(
             .map(|(i, file)| {
                 // A bug must not take the other files down with it.
                 let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-                    one_file(file, &names[i], variants, options, progress)
+                    one_file(file, &names[i], variants, options, progress, figures)
                 }))
                 .unwrap_or_else(|panic| {
                     let what = panic
@@ -487,6 +507,7 @@ fn one_file(
     variants: &[VariantCode],
     options: &ReplayOptions,
     progress: &dyn Progress,
+    figures: &dyn Figures,
 ) -> Result<FileOutcome> {
     let recording = read(file)?;
     let ticks = recording.measurements.len() as u64;
@@ -532,17 +553,7 @@ fn one_file(
     if let Some(dir) = &options.plot {
         let out = dir.join(format!("{stem}.svg"));
         let title = format!("{} — {}", recording.scenario(), stem);
-        let lines: Vec<plot::Line<'_>> = series
-            .iter()
-            .map(|s| plot::Line::of_estimates(s.variant.name(), &s.estimates))
-            .collect();
-        if let Err(e) = plot::time_response(
-            &out,
-            &title,
-            &recording.times_s(),
-            &recording.optimal_slip,
-            &lines,
-        ) {
+        if let Err(e) = figures.time_response(&out, &title, &recording, &series) {
             errors.push(format!("{}: {e:#}", out.display()));
         }
     }

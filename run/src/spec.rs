@@ -13,7 +13,7 @@ use std::sync::LazyLock;
 /// estimator").
 pub const DEFAULT_ESTIMATOR: VariantCode = VariantCode::RlsCd;
 
-/// How the plant paces ticks (SPEC §4).
+/// How the plant paces ticks (docs/timing.md#realtime).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Mode {
@@ -34,7 +34,7 @@ impl Mode {
 }
 
 /// What the realtime plant does when a tick starts a whole period or more late, after a stall
-/// of the host or of the plant itself (SPEC §4). Either way no tick is published into a
+/// of the host or of the plant itself (docs/timing.md#overruns). Either way no tick is published into a
 /// deadline that has already passed, so one stall is one overrun, not a run of misses.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
 #[serde(rename_all = "lowercase")]

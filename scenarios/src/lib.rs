@@ -1,4 +1,4 @@
-//! Runway scenarios (SPEC §10): the 17-scenario suite shipped in this folder, and the parser
+//! Runway scenarios (docs/scenarios.md#the-suite): the 17-scenario suite shipped in this folder, and the parser
 //! of scenario files. A bad file gets an error that names the file, the line and the field.
 //!
 //! ```toml
@@ -120,7 +120,7 @@ suite!(
     "dws", "ds", "dw"
 );
 
-/// The vehicle profiles file (SPEC §5).
+/// The vehicle profiles file (docs/physics.md#vehicle-profiles).
 pub const VEHICLES_TOML: &str = include_str!("../vehicles.toml");
 
 /// A scenario of the suite by name.

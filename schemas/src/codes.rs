@@ -99,7 +99,7 @@ macro_rules! code_enum {
 }
 
 code_enum! {
-    /// Runway surface (SPEC §5; codes after Kiencke & Nielsen's table order).
+    /// Runway surface (docs/physics.md#named-surfaces; codes after Kiencke & Nielsen's table order).
     SurfaceCode, "surface" {
         /// A friction curve given by its parameters rather than by name.
         Custom = 0, "custom",
@@ -113,7 +113,7 @@ code_enum! {
 }
 
 code_enum! {
-    /// Estimator variant (SPEC §7).
+    /// Estimator variant (docs/estimators.md#interface-and-variants).
     VariantCode, "estimator variant" {
         /// The true λ* of the plant (reference runs only).
         Gt = 1, "gt",

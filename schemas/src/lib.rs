@@ -1,4 +1,4 @@
-//! Sample types of the slipstream channels (SPEC §3) and the codes they carry.
+//! Sample types of the slipstream channels (docs/channels.md#the-six-topics) and the codes they carry.
 //!
 //! Every sample is `#[repr(C)]`, starts with `tick` and `t_ns`, orders its fields by decreasing
 //! alignment and has a size that is a multiple of 8, so it has no padding. Its raw little-endian
@@ -19,12 +19,12 @@ compile_error!(
     "slipstream samples are recorded as their raw bytes, which are CDR only on little-endian hosts"
 );
 
-/// Length of one tick [s]: the stack runs at 1 kHz (SPEC §4).
+/// Length of one tick [s]: the stack runs at 1 kHz (docs/timing.md#ticks-and-their-order).
 pub const TICK_S: f64 = 1e-3;
 /// Length of one tick [ns].
 pub const TICK_NS: u64 = 1_000_000;
 
-/// Every topic of SPEC §3, in the order counts are reported in.
+/// Every topic (docs/channels.md#the-six-topics), in the order counts are reported in.
 pub const TOPICS: [&str; 6] = [
     <Measurement as Sample>::TOPIC,
     <Truth as Sample>::TOPIC,

@@ -1,4 +1,4 @@
-//! The six channels of SPEC §3.
+//! The six channels (docs/channels.md#the-six-topics).
 
 use crate::sample;
 #[cfg(feature = "ipc")]

@@ -1,7 +1,7 @@
 //! `slipstream run`: starts the service processes of a run in their own namespace, watches
 //! them, assembles the summary from what they publish, and stops them all however it ends.
 
-use crate::observe::{observe, MissCauses, Observed, OverrunEvent};
+use crate::observe::{observe, MissCauses, Observed, OverrunEvent, TickSink};
 use anyhow::{anyhow, bail, Context, Result};
 use serde::Serialize;
 use slipstream_ipc::process::{signal_name, terminate, TERMINATED_EXIT_CODE};
@@ -18,13 +18,6 @@ use std::process::{Child, Command as Process, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{mpsc, Arc};
 use std::time::{Duration, Instant};
-
-/// Where the observer hands each complete tick (the CLI's `--trace` writer, say).
-pub trait TickSink: Send {
-    fn tick(&mut self, record: &TickRecord) -> std::io::Result<()>;
-    /// After the last tick.
-    fn finish(&mut self) -> std::io::Result<()>;
-}
 
 /// How a run ended, when it did not end well.
 #[derive(Debug, thiserror::Error)]
@@ -178,11 +171,12 @@ fn describe(status: std::process::ExitStatus) -> String {
     }
 }
 
+/// The `p`-quantile of sorted nanoseconds, in µs (0 for none).
 fn percentile(sorted: &[u64], p: f64) -> f64 {
     if sorted.is_empty() {
         return 0.0;
     }
-    sorted[((sorted.len() - 1) as f64 * p).round() as usize] as f64 / 1000.0
+    slipstream_stats::quantile_u64(sorted, p) / 1000.0
 }
 
 /// Sends SIGTERM to every child still running, then SIGKILL to those that outlive `GRACE`.

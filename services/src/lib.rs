@@ -1,4 +1,4 @@
-//! The multi-process stack (SPEC §4): plant, estimator and controller as separate processes
+//! The multi-process stack (docs/timing.md#ticks-and-their-order): plant, estimator and controller as separate processes
 //! exchanging the samples of `slipstream-schemas` through iceoryx2 shared memory (the
 //! `slipstream-ipc` layer), and the launcher that starts, watches and stops them. Each process
 //! is a thin loop around the algorithm libraries; the in-process loop of `slipstream-sim` is the
@@ -8,8 +8,5 @@ pub mod launcher;
 mod observe;
 pub mod roles;
 
-pub use launcher::{
-    launch, LaunchError, LaunchOptions, LiveOptions, LiveSummary, StackSummary, TickSink,
-};
-pub use observe::{MissCauses, OverrunEvent, COMPUTE_BUDGET_NS, WAIT_BUDGET_NS};
-pub use slipstream_run::{Mode, Overrun, RunSpec};
+pub use launcher::{launch, LaunchError, LaunchOptions, LiveOptions, LiveSummary, StackSummary};
+pub use observe::{MissCauses, OverrunEvent, TickSink, COMPUTE_BUDGET_NS, WAIT_BUDGET_NS};

@@ -1,7 +1,6 @@
 //! The launcher's observer: reads every channel of a run and joins the samples of each tick
 //! into a [`TickRecord`] for the summary (and the caller's [`TickSink`], e.g. `--trace`).
 
-use crate::launcher::TickSink;
 use anyhow::{anyhow, Result};
 use slipstream_ipc::{self as ipc, AllChannels, Stack};
 use slipstream_schemas::{Command, Estimate, Measurement, Timing, Truth};
@@ -10,6 +9,13 @@ use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{mpsc, Arc};
 use std::time::{Duration, Instant};
+
+/// Where the observer hands each complete tick (the CLI's `--trace` writer, say).
+pub trait TickSink: Send {
+    fn tick(&mut self, record: &TickRecord) -> std::io::Result<()>;
+    /// After the last tick.
+    fn finish(&mut self) -> std::io::Result<()>;
+}
 
 /// What the observer thread collected.
 #[derive(Default)]

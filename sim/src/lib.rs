@@ -1,5 +1,5 @@
 //! The in-process loop: one scenario, one estimator, one controller, stepped tick by tick in
-//! the order of SPEC §4 without any IPC. The multi-process stack must reproduce it bit for bit.
+//! the order of docs/timing.md#ticks-and-their-order, without any IPC. The multi-process stack must reproduce it bit for bit.
 
 use serde::Serialize;
 use slipstream_controller::{

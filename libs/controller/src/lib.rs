@@ -1,4 +1,4 @@
-//! Brake controller (SPEC §9): PI on slip (paper eq. 22) with back-calculation anti-windup,
+//! Brake controller (docs/controller.md#pi-slip-law): PI on slip (paper eq. 22) with back-calculation anti-windup,
 //! output saturation and an actuator lag, or a constant torque in open loop. When the estimate
 //! is stale or invalid it tracks a conservative set point instead and says so.
 

@@ -36,7 +36,7 @@ pub enum BuildError {
 }
 
 impl EstimatorConfig {
-    /// Output filter of the authors (SPEC §7), applied to `rls` and the unfiltered networks.
+    /// Output filter of the authors (docs/estimators.md#output-filter), applied to `rls` and the unfiltered networks.
     pub const OUTPUT_FILTER_TAU_S: f64 = 0.15;
     /// Default set point of `fixed`: a typical fixed-slip anti-skid target.
     pub const DEFAULT_FIXED_SLIP: f64 = 0.1;

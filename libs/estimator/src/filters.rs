@@ -1,6 +1,6 @@
 //! Discrete filters of the estimator, exact (zero-order-hold) discretisations at the tick rate.
 
-/// First-order low-pass 1 / (τ s + 1) (SPEC §7 output filter, τ = 0.15 s).
+/// First-order low-pass 1 / (τ s + 1) (the output filter, docs/estimators.md#output-filter; τ = 0.15 s).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LowPass {
     alpha: f64,

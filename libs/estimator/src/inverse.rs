@@ -1,4 +1,4 @@
-//! Inverse model: (λ̂, μ̂) from measured speeds and torque (SPEC §6).
+//! Inverse model: (λ̂, μ̂) from measured speeds and torque (docs/physics.md#inverse-model).
 
 use crate::filters::BandLimitedDifferentiator;
 use slipstream_schemas::Measurement;

@@ -1,4 +1,4 @@
-//! From sensor readings to an optimal-slip set point (SPEC §6–§7).
+//! From sensor readings to an optimal-slip set point (docs/physics.md#inverse-model and docs/estimators.md#interface-and-variants).
 //!
 //! The [`InverseModel`] turns each measurement into a (λ̂, μ̂) pair; a variant implementing
 //! [`OptimalSlipEstimator`] turns the pairs into λ̂*; the [`Estimator`] pipeline chains the two

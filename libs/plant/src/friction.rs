@@ -181,7 +181,7 @@ mod tests {
                 closed.friction,
                 numeric.friction
             );
-            // μ* = c1 − c3/c2 − c3 λ* (SPEC §5).
+            // μ* = c1 − c3/c2 − c3 λ* (docs/physics.md#optimum).
             let Friction::Burckhardt { c1, c2, c3 } = friction else {
                 unreachable!()
             };

@@ -1,4 +1,4 @@
-//! The braking plant of SPEC §5: a quarter-car model of a landing aircraft's braked wheel on a
+//! The braking plant (docs/physics.md#quarter-car-model): a quarter-car model of a landing aircraft's braked wheel on a
 //! runway whose surface changes, with noisy speed sensors.
 //!
 //! Pure library: time comes in as ticks, randomness from a seeded generator, no I/O.

@@ -29,7 +29,7 @@ impl SensorNoise {
         speed_sigma_mps: 0.0,
         wheel_speed_sigma_radps: 0.0,
     };
-    /// The authors' band-limited noise of power 1e-7 at 5 ms, as white noise (SPEC §5).
+    /// The authors' band-limited noise of power 1e-7 at 5 ms, as white noise (docs/physics.md#sensors-and-noise).
     pub const AUTHORS: Self = Self {
         speed_sigma_mps: 0.0045,
         wheel_speed_sigma_radps: 0.0045,

@@ -18,7 +18,7 @@ pub struct Vehicle {
 }
 
 impl Vehicle {
-    /// The authors' public simulation model (SPEC §5 profile `reference`).
+    /// The authors' public simulation model (profile `reference`, docs/physics.md#vehicle-profiles).
     pub const REFERENCE: Self = Self::with_weight(800.0, 0.45, 0.3, 3764.0);
     /// The values printed in the paper (profile `paper-text`); braking its heavy wheel needs
     /// about 150 kN·m.

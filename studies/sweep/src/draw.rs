@@ -18,7 +18,7 @@ pub struct Drawn {
 
 /// Noise above this multiple of the default counts as `high-noise`.
 const HIGH_NOISE: f64 = 2.0;
-/// Default sensor noise σ on v and ω (SPEC §5).
+/// Default sensor noise σ on v and ω (docs/physics.md#sensors-and-noise).
 const NOISE_SIGMA: f64 = 0.0045;
 
 /// SplitMix64: decorrelates the seeds of neighbouring runs.

@@ -105,15 +105,7 @@ pub struct Report {
     pub errors: Vec<Row>,
 }
 
-fn quantile(sorted: &[f64], q: f64) -> f64 {
-    if sorted.is_empty() {
-        return f64::NAN;
-    }
-    let pos = q * (sorted.len() - 1) as f64;
-    let (i, frac) = (pos.floor() as usize, pos - pos.floor());
-    let next = sorted[(i + 1).min(sorted.len() - 1)];
-    sorted[i] + frac * (next - sorted[i])
-}
+use slipstream_stats::{median, quantile};
 
 /// 95 % percentile-bootstrap interval of `statistic` over `values`, 1000 resamples, seeded so
 /// the same rows give the same report.
@@ -141,11 +133,6 @@ fn bootstrap(values: &[f64], statistic: impl Fn(&mut [f64]) -> f64) -> Interval 
 
 fn mean(v: &mut [f64]) -> f64 {
     v.iter().sum::<f64>() / v.len() as f64
-}
-
-fn median(v: &mut [f64]) -> f64 {
-    v.sort_by(f64::total_cmp);
-    quantile(v, 0.5)
 }
 
 fn find<'a>(rows: &[&'a Row], name: &str) -> Option<&'a Row> {
@@ -289,14 +276,28 @@ impl Report {
             );
             md += &table(stats);
         }
-        md += "\n## Worst runs\n\n| run | estimator | ratio | classes | re-run |\n|---:|---|---:|---|---|\n";
+        md += "\n## Worst runs\n\n";
+        let mut worst = slipstream_report::Table::new([
+            ("run", slipstream_report::Align::Right),
+            ("estimator", slipstream_report::Align::Left),
+            ("ratio", slipstream_report::Align::Right),
+            ("classes", slipstream_report::Align::Left),
+            ("re-run", slipstream_report::Align::Left),
+        ]);
         for w in &self.worst {
-            let _ = writeln!(
-                md,
-                "| {} | {} | {:.3} | {} | `slipstream sweep {spec_path} --draw {} > run-{}.toml && slipstream run --scenario run-{}.toml --estimator {}` |",
-                w.run, w.estimator, w.ratio_to_gt, w.tags.join(", "), w.run, w.run, w.run, w.estimator
-            );
+            let run = w.run;
+            worst.row([
+                run.to_string(),
+                w.estimator.clone(),
+                format!("{:.3}", w.ratio_to_gt),
+                w.tags.join(", "),
+                format!(
+                    "`slipstream sweep {spec_path} --draw {run} > run-{run}.toml && slipstream run --scenario run-{run}.toml --estimator {}`",
+                    w.estimator
+                ),
+            ]);
         }
+        md += &worst.render();
         if !self.errors.is_empty() {
             md += "\n## Failed runs\n\n";
             for e in &self.errors {
@@ -314,18 +315,41 @@ impl Report {
 }
 
 fn table(stats: &[EstimatorStats]) -> String {
+    use slipstream_report::{Align::*, Table};
     let pct = |v: Option<f64>| v.map_or("–".to_owned(), |v| format!("{:.0} %", 100.0 * v));
-    let mut md = "| estimator | runs | mean [95 % CI] | median [95 % CI] | p95 | worst | beats rls | beats fixed | locks (gt avoids) | failed |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n".to_owned();
+    let mut table = Table::new([
+        ("estimator", Left),
+        ("runs", Right),
+        ("mean [95 % CI]", Right),
+        ("median [95 % CI]", Right),
+        ("p95", Right),
+        ("worst", Right),
+        ("beats rls", Right),
+        ("beats fixed", Right),
+        ("locks (gt avoids)", Right),
+        ("failed", Right),
+    ]);
     for s in stats {
-        let _ = writeln!(
-            md,
-            "| {} | {} | {:.4} [{:.4}, {:.4}] | {:.4} [{:.4}, {:.4}] | {:.4} | {:.4} | {} | {} | {} ({}) | {} |",
-            s.estimator, s.runs, s.mean, s.mean_ci.low, s.mean_ci.high, s.median,
-            s.median_ci.low, s.median_ci.high, s.p95, s.worst, pct(s.beats_rls),
-            pct(s.beats_fixed), s.wheel_locks, s.locks_gt_avoids, s.failed
-        );
+        table.row([
+            s.estimator.clone(),
+            s.runs.to_string(),
+            format!(
+                "{:.4} [{:.4}, {:.4}]",
+                s.mean, s.mean_ci.low, s.mean_ci.high
+            ),
+            format!(
+                "{:.4} [{:.4}, {:.4}]",
+                s.median, s.median_ci.low, s.median_ci.high
+            ),
+            format!("{:.4}", s.p95),
+            format!("{:.4}", s.worst),
+            pct(s.beats_rls),
+            pct(s.beats_fixed),
+            format!("{} ({})", s.wheel_locks, s.locks_gt_avoids),
+            s.failed.to_string(),
+        ]);
     }
-    md
+    table.render()
 }
 
 #[cfg(test)]

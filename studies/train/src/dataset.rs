@@ -1,4 +1,4 @@
-//! The training set (paper §3.1, SPEC §8): Burckhardt curves along the diagonal of the friction
+//! The training set (paper §3.1, docs/learning.md#the-diagonal-dataset): Burckhardt curves along the diagonal of the friction
 //! cube, sampled at 1000 slips with noisy friction, cut into windows of 50 points.
 
 use rand::rngs::StdRng;

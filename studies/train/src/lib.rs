@@ -1,4 +1,4 @@
-//! Learning for the `mlp-s` and `mlp-d` estimators (SPEC §8): the dataset of windows over
+//! Learning for the `mlp-s` and `mlp-d` estimators (docs/learning.md#the-diagonal-dataset): the dataset of windows over
 //! Burckhardt curves, training with candle on the CPU, and the learning report.
 //!
 //! Only the `slipstream train` command links this crate; the estimator loads the weights it
@@ -7,6 +7,7 @@
 pub mod closed_loop;
 pub mod dataset;
 mod report;
+pub mod study;
 mod trainer;
 
 pub use dataset::{Dataset, DatasetConfig, Split, Windows};

@@ -1,4 +1,4 @@
-//! The learned variants (SPEC §7): `mlp-s`, `mlp-d` (MC dropout) and `kal` (MC dropout + Kalman
+//! The learned variants (docs/estimators.md#interface-and-variants): `mlp-s`, `mlp-d` (MC dropout) and `kal` (MC dropout + Kalman
 //! filter), with the real-time kernels they run on.
 //!
 //! A delay line takes one (λ̂, μ̂) pair every 5 ms; each time it does, the network runs on the 50
@@ -81,7 +81,7 @@ impl Default for LearnedConfig {
     }
 }
 
-/// Output clipping of the networks (SPEC §7).
+/// Output clipping of the networks (docs/estimators.md#output-clipping).
 pub const OUTPUT_RANGE: (f64, f64) = (0.001, 1.0);
 
 enum Head {

@@ -1,4 +1,4 @@
-//! The estimator interface and its variants (SPEC §7).
+//! The estimator interface and its variants (docs/estimators.md#interface-and-variants).
 
 mod fixed;
 mod gt;

@@ -1,0 +1,378 @@
+//! The evaluation study: the scenario suite through the real multi-process stack, in parallel
+//! runs, with the paper's tables (Tables 3–5), its claims checked, and figures, as a report
+//! (`report.json`, `report.md`, `plots/`). `slipstream eval` is its command line.
+
+mod figures;
+mod markdown;
+
+use anyhow::{anyhow, bail, Context, Result};
+use serde::Serialize;
+use slipstream_run::Mode;
+use slipstream_run::RunSpec;
+use slipstream_schemas::{LoopMode, VariantCode};
+use slipstream_services::{LaunchError, LaunchOptions};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+
+/// The learning card of the shipped models (Table 3).
+const SHIPPED_CARD: &str = include_str!("../../../models/card.json");
+
+/// What to evaluate, and where the report goes.
+#[derive(Debug, Clone)]
+pub struct EvalOptions {
+    /// Closed loop (Table 5: RMSE, distance, time) or open loop (Table 4: RMSE).
+    pub loop_mode: LoopMode,
+    /// Scenario names or files; the whole suite when empty.
+    pub scenarios: Vec<String>,
+    /// Variants (repeats dropped); [`default_variants`] when empty.
+    pub estimators: Vec<VariantCode>,
+    /// Where the recordings, report.json, report.md and plots/ go (default `runs/eval-LOOP`).
+    pub out: Option<PathBuf>,
+    /// Runs at a time (0: one per core).
+    pub jobs: usize,
+    /// Folder of the learned variants' weights (and card.json); the shipped models when unset.
+    pub models: Option<PathBuf>,
+    /// Feed the learned variants their window sorted by slip.
+    pub sort_window: bool,
+}
+
+/// A finished evaluation: the report (as written to `report.json`), its Markdown (as written
+/// to `report.md`) and its folder.
+#[derive(Debug)]
+pub struct Evaluation {
+    pub report: Report,
+    pub markdown: String,
+    pub out: PathBuf,
+    /// Runs asked for; `report.errors` holds those that failed.
+    pub runs: usize,
+}
+
+/// One run of the evaluation, as `report.json` lists it.
+#[derive(Debug, Clone, Serialize)]
+pub struct EvalRow {
+    pub scenario: String,
+    pub estimator: String,
+    pub rmse: f64,
+    pub stop_distance_m: f64,
+    pub stop_time_s: f64,
+    pub stopped: bool,
+    pub wheel_locked: bool,
+    pub ticks: u64,
+    /// The run's recording, relative to the report.
+    pub mcap: String,
+}
+
+/// A run that failed, and why.
+#[derive(Debug, Serialize)]
+pub struct RunError {
+    pub scenario: String,
+    pub estimator: String,
+    pub error: String,
+}
+
+/// `report.json`.
+#[derive(Debug, Serialize)]
+pub struct Report {
+    #[serde(rename = "loop")]
+    pub loop_mode: String,
+    pub scenarios: Vec<String>,
+    pub estimators: Vec<String>,
+    pub rows: Vec<EvalRow>,
+    pub errors: Vec<RunError>,
+    /// The learning table of the models used (Table 3).
+    pub learning: serde_json::Value,
+    /// The paper's claims, checked on these rows.
+    pub comparisons: Vec<Comparison>,
+    pub wall_s: f64,
+}
+
+/// One of the paper's claims, counted over scenarios.
+#[derive(Debug, Serialize)]
+pub struct Comparison {
+    pub claim: String,
+    pub holds_in: usize,
+    pub of: usize,
+    pub target: usize,
+    /// Scenarios where it does not hold.
+    pub exceptions: Vec<String>,
+}
+
+/// The variants evaluated when none are named.
+pub fn default_variants(loop_mode: LoopMode) -> Vec<VariantCode> {
+    use VariantCode::*;
+    match loop_mode {
+        LoopMode::Closed => vec![Gt, Fixed, Rls, RlsCd, MlpS, MlpD, Kal, MlpCl],
+        LoopMode::Open => vec![Rls, RlsCd, MlpS, MlpD, Kal, MlpCl],
+    }
+}
+
+/// The suite's scenarios, or the ones named (each checked to load).
+fn scenarios(args: &EvalOptions) -> Result<Vec<String>> {
+    let scenarios: Vec<String> = if args.scenarios.is_empty() {
+        slipstream_scenarios::SUITE
+            .iter()
+            .map(|s| s.to_string())
+            .collect()
+    } else {
+        args.scenarios.iter().map(|s| s.trim().to_owned()).collect()
+    };
+    for s in &scenarios {
+        slipstream_scenarios::load(s).with_context(|| format!("scenario `{s}`"))?;
+    }
+    Ok(scenarios)
+}
+
+/// The report's folder and its `mcap/` and `plots/`, created.
+fn output_dirs(args: &EvalOptions) -> Result<(PathBuf, PathBuf, PathBuf)> {
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(format!("runs/eval-{}", args.loop_mode.name())));
+    let recordings = out.join("mcap");
+    let plots = out.join("plots");
+    for dir in [&out, &recordings, &plots] {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    }
+    Ok((out, recordings, plots))
+}
+
+/// Runs the evaluation with a progress bar and writes its report; a run that fails is listed
+/// in the report's errors, an interruption (Ctrl-C) ends it with an error.
+pub fn run(args: &EvalOptions) -> Result<Evaluation> {
+    let loop_mode = args.loop_mode;
+    let scenarios = scenarios(args)?;
+    let mut variants: Vec<VariantCode> = Vec::new();
+    for v in &args.estimators {
+        if !variants.contains(v) {
+            variants.push(*v);
+        }
+    }
+    if variants.is_empty() {
+        variants = default_variants(loop_mode);
+    }
+    let (out, recordings, plots) = output_dirs(args)?;
+    let learning = learning_card(args.models.as_deref())?;
+
+    let jobs: Vec<(String, VariantCode)> = scenarios
+        .iter()
+        .flat_map(|s| variants.iter().map(move |v| (s.clone(), *v)))
+        .collect();
+    let bar = slipstream_report::progress_bar(jobs.len() as u64, "{pos}/{len} runs {msg}");
+    let started = std::time::Instant::now();
+    let stop = AtomicBool::new(false);
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(args.jobs)
+        .build()
+        .context("starting the evaluation's threads")?;
+    // In job order; each run on whichever thread is free. After an interruption the runs not
+    // yet started are skipped.
+    let results: Vec<Option<Result<EvalRow, String>>> = pool.install(|| {
+        use rayon::prelude::*;
+        jobs.par_iter()
+            .map(|(scenario, variant)| {
+                if stop.load(Ordering::Relaxed) {
+                    return None;
+                }
+                let result = one_run(scenario, *variant, loop_mode, args, &recordings, &out);
+                if let Err(e) = &result {
+                    bar.println(format!("error: {scenario}/{}: {e:#}", variant.name()));
+                    if e.downcast_ref::<LaunchError>()
+                        .is_some_and(|e| matches!(e, LaunchError::Interrupted))
+                    {
+                        stop.store(true, Ordering::Relaxed);
+                    }
+                }
+                bar.set_message(format!("{scenario}/{}", variant.name()));
+                bar.inc(1);
+                Some(result.map_err(|e| format!("{e:#}")))
+            })
+            .collect()
+    });
+    bar.finish_and_clear();
+    let (mut rows, mut errors) = (Vec::new(), Vec::new());
+    for (i, result) in results.into_iter().enumerate() {
+        match result {
+            None => {}
+            Some(Ok(row)) => rows.push(row),
+            Some(Err(error)) => errors.push(RunError {
+                scenario: jobs[i].0.clone(),
+                estimator: jobs[i].1.name().to_owned(),
+                error,
+            }),
+        }
+    }
+    if stop.load(Ordering::Relaxed) {
+        bail!("interrupted after {} of {} runs", rows.len(), jobs.len());
+    }
+
+    let report = Report {
+        loop_mode: loop_mode.name().to_owned(),
+        comparisons: comparisons(&rows, &scenarios, loop_mode),
+        scenarios,
+        estimators: variants.iter().map(|v| v.name().to_owned()).collect(),
+        rows,
+        errors,
+        learning,
+        wall_s: started.elapsed().as_secs_f64(),
+    };
+    let markdown = write_report(&report, &out, &plots)?;
+    Ok(Evaluation {
+        report,
+        markdown,
+        out,
+        runs: jobs.len(),
+    })
+}
+
+/// `report.json`, the figures and `report.md`; the Markdown.
+fn write_report(report: &Report, out: &Path, plots: &Path) -> Result<String> {
+    std::fs::write(
+        out.join("report.json"),
+        serde_json::to_string_pretty(report)? + "\n",
+    )
+    .context("writing report.json")?;
+    let figures = figures::draw(report, out, plots);
+    let markdown = markdown::report(report, &figures);
+    std::fs::write(out.join("report.md"), &markdown).context("writing report.md")?;
+    Ok(markdown)
+}
+
+fn one_run(
+    scenario: &str,
+    variant: VariantCode,
+    loop_mode: LoopMode,
+    args: &EvalOptions,
+    recordings: &Path,
+    out: &Path,
+) -> Result<EvalRow> {
+    let mut spec = RunSpec::new(scenario, variant);
+    spec.loop_mode = Some(loop_mode);
+    spec.models = args.models.clone();
+    spec.sort_window = args.sort_window;
+    let stem = Path::new(scenario)
+        .file_stem()
+        .map_or_else(|| scenario.to_owned(), |s| s.to_string_lossy().into_owned());
+    let mcap = recordings.join(format!("{stem}-{}.mcap", variant.name()));
+    let options = LaunchOptions {
+        mode: Mode::Lockstep,
+        record: Some(mcap.clone()),
+        ..LaunchOptions::default()
+    };
+    let summary = slipstream_services::launch(&spec, options)?;
+    let run = summary.run;
+    Ok(EvalRow {
+        scenario: run.scenario,
+        estimator: run.estimator.name().to_owned(),
+        rmse: run.rmse,
+        stop_distance_m: run.stop_distance_m,
+        stop_time_s: run.stop_time_s,
+        stopped: run.stopped,
+        wheel_locked: run.wheel_locked,
+        ticks: run.ticks,
+        mcap: mcap
+            .strip_prefix(out)
+            .unwrap_or(&mcap)
+            .display()
+            .to_string(),
+    })
+}
+
+/// The learning table of `card.json`: the models folder's, else the shipped one.
+fn learning_card(models: Option<&Path>) -> Result<serde_json::Value> {
+    let text = match models.map(|d| d.join("card.json")).filter(|p| p.is_file()) {
+        Some(path) => std::fs::read_to_string(&path)
+            .with_context(|| format!("cannot read {}", path.display()))?,
+        None => SHIPPED_CARD.to_owned(),
+    };
+    let card: serde_json::Value = serde_json::from_str(&text).context("reading card.json")?;
+    card.get("learning")
+        .cloned()
+        .ok_or_else(|| anyhow!("card.json has no `learning` table"))
+}
+
+fn row<'a>(rows: &'a [EvalRow], scenario: &str, estimator: &str) -> Option<&'a EvalRow> {
+    rows.iter()
+        .find(|r| r.scenario == scenario && r.estimator == estimator)
+}
+
+impl Report {
+    /// The run of `estimator` on `scenario`, if it succeeded.
+    fn run(&self, scenario: &str, estimator: &str) -> Option<&EvalRow> {
+        row(&self.rows, scenario, estimator)
+    }
+}
+
+/// The paper's claims (issue targets) where the variants they speak of were run.
+fn comparisons(rows: &[EvalRow], scenarios: &[String], loop_mode: LoopMode) -> Vec<Comparison> {
+    use VariantCode::*;
+    let mut out = Vec::new();
+    let mut claim = |text: &str, target: usize, holds: &dyn Fn(&str) -> Option<bool>| {
+        let judged: Vec<(&String, bool)> = scenarios
+            .iter()
+            .filter_map(|s| holds(s).map(|h| (s, h)))
+            .collect();
+        if judged.is_empty() {
+            return;
+        }
+        out.push(Comparison {
+            claim: text.to_owned(),
+            holds_in: judged.iter().filter(|(_, h)| *h).count(),
+            of: judged.len(),
+            target: target.min(judged.len()),
+            exceptions: judged
+                .iter()
+                .filter(|(_, h)| !*h)
+                .map(|(s, _)| (*s).clone())
+                .collect(),
+        });
+    };
+    let n = scenarios.len();
+    let scaled = |of_17: usize| (of_17 * n).div_ceil(17);
+    claim(
+        "kal has a lower RMSE than mlp-s and mlp-d",
+        scaled(12),
+        &|s| {
+            let (k, a, b) = (
+                row(rows, s, Kal.name())?,
+                row(rows, s, MlpS.name())?,
+                row(rows, s, MlpD.name())?,
+            );
+            Some(k.rmse < a.rmse && k.rmse < b.rmse)
+        },
+    );
+    if loop_mode == LoopMode::Closed {
+        for v in [MlpS, MlpD, Kal] {
+            claim(
+                &format!("{} stops shorter than rls", v.name()),
+                scaled(14),
+                &|s| {
+                    Some(
+                        row(rows, s, v.name())?.stop_distance_m
+                            < row(rows, s, Rls.name())?.stop_distance_m,
+                    )
+                },
+            );
+        }
+        claim("kal stops within 5 % of gt", n, &|s| {
+            let (k, g) = (row(rows, s, Kal.name())?, row(rows, s, Gt.name())?);
+            Some(k.stop_distance_m <= 1.05 * g.stop_distance_m)
+        });
+        // The paper's conclusion, for the learned variant beyond the paper.
+        claim("mlp-cl stops shorter than rls and fixed", n, &|s| {
+            let d = row(rows, s, MlpCl.name())?.stop_distance_m;
+            Some(
+                d < row(rows, s, Rls.name())?.stop_distance_m
+                    && d < row(rows, s, Fixed.name())?.stop_distance_m,
+            )
+        });
+        claim("mlp-cl stops within 5 % of gt", n, &|s| {
+            let (m, g) = (row(rows, s, MlpCl.name())?, row(rows, s, Gt.name())?);
+            Some(m.stop_distance_m <= 1.05 * g.stop_distance_m)
+        });
+        claim("rls-cd (recommended) stops within 2 % of gt", n, &|s| {
+            let (r, g) = (row(rows, s, RlsCd.name())?, row(rows, s, Gt.name())?);
+            Some(r.stop_distance_m <= 1.02 * g.stop_distance_m)
+        });
+    }
+    out
+}

@@ -1,0 +1,121 @@
+//! `report.md` of the evaluation: the paper's tables, its claims, failed runs, figures.
+
+use crate::{EvalRow, Report};
+use slipstream_report::{Align, Table};
+use std::fmt::Write as _;
+
+/// The learning table of the card (Table 3).
+fn learning(report: &Report) -> String {
+    let mut table = Table::left([
+        "network",
+        "train",
+        "validation",
+        "test",
+        "dry",
+        "wet",
+        "snow",
+    ]);
+    for n in report.learning.as_array().into_iter().flatten() {
+        let f = |k: &str| {
+            n.get(k)
+                .and_then(|v| v.as_f64())
+                .map_or("–".to_owned(), |v| format!("{v:.4}"))
+        };
+        let network = n.get("network").and_then(|v| v.as_str()).unwrap_or("?");
+        table.row([
+            network.to_owned(),
+            f("train"),
+            f("validation"),
+            f("test"),
+            f("dry"),
+            f("wet"),
+            f("snow"),
+        ]);
+    }
+    table.render()
+}
+
+/// One value per scenario and estimator; the lowest of the variants (not `gt`, the reference)
+/// in bold.
+fn per_scenario(report: &Report, value: fn(&EvalRow) -> f64, digits: usize) -> String {
+    let mut table = Table::left(
+        std::iter::once("scenario".to_owned()).chain(report.estimators.iter().cloned()),
+    );
+    for s in &report.scenarios {
+        let values: Vec<Option<f64>> = report
+            .estimators
+            .iter()
+            .map(|v| report.run(s, v).map(value))
+            .collect();
+        let best = values
+            .iter()
+            .zip(&report.estimators)
+            .filter(|(_, v)| *v != "gt")
+            .filter_map(|(x, _)| *x)
+            .reduce(f64::min);
+        let cells = values.iter().zip(&report.estimators).map(|(x, v)| match x {
+            None => "–".to_owned(),
+            Some(x) if v != "gt" && Some(*x) == best => format!("**{x:.digits$}**"),
+            Some(x) => format!("{x:.digits$}"),
+        });
+        table.row(std::iter::once(s.clone()).chain(cells));
+    }
+    table.render()
+}
+
+pub(crate) fn report(report: &Report, figures: &[(String, String)]) -> String {
+    let mut md = String::new();
+    let _ = writeln!(
+        md,
+        "# slipstream evaluation — {} loop\n\n{} scenarios × {} estimators through the \
+         multi-process stack (lockstep), {} runs in {:.1} s.\n",
+        report.loop_mode,
+        report.scenarios.len(),
+        report.estimators.len(),
+        report.rows.len(),
+        report.wall_s
+    );
+    let _ = writeln!(md, "## Learning (Table 3): RMSE of λ* on the windows\n");
+    md += &learning(report);
+    let number = if report.loop_mode == "closed" { 5 } else { 4 };
+    let _ = writeln!(md, "\n## RMSE of λ̂* against λ* (Table {number})\n");
+    md += &per_scenario(report, |r| r.rmse, 4);
+    if report.loop_mode == "closed" {
+        let _ = writeln!(md, "\n## Stopping distance [m] (Table 5)\n");
+        md += &per_scenario(report, |r| r.stop_distance_m, 1);
+        let _ = writeln!(md, "\n## Stopping time [s] (Table 5)\n");
+        md += &per_scenario(report, |r| r.stop_time_s, 2);
+    }
+    if !report.comparisons.is_empty() {
+        let _ = writeln!(md, "\n## Against the paper's claims\n");
+        let mut table = Table::new([
+            ("claim", Align::Left),
+            ("holds in", Align::Left),
+            ("target", Align::Left),
+            ("exceptions", Align::Left),
+        ]);
+        for c in &report.comparisons {
+            let mark = if c.holds_in >= c.target { "✔" } else { "✘" };
+            table.row([
+                c.claim.clone(),
+                format!("{} of {} {mark}", c.holds_in, c.of),
+                format!("≥ {}", c.target),
+                c.exceptions.join(", "),
+            ]);
+        }
+        md += &table.render();
+    }
+    if !report.errors.is_empty() {
+        let _ = writeln!(md, "\n## Failed runs\n");
+        for e in &report.errors {
+            let _ = writeln!(md, "- {}/{}: {}", e.scenario, e.estimator, e.error);
+        }
+    }
+    if !figures.is_empty() {
+        let _ = writeln!(md, "\n## Figures\n");
+        for (caption, path) in figures {
+            let _ = writeln!(md, "![{caption}]({path})\n");
+        }
+    }
+    md
+}

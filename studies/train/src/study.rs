@@ -1,0 +1,291 @@
+//! The training studies end to end: the paper's `mlp-s` and `mlp-d` on its dataset, and
+//! `mlp-cl`'s DAgger rounds over a sweep's runways, each written with its card, with progress
+//! shown as they go.
+
+use crate::closed_loop::{self, Collect, Drivers};
+use crate::{evaluate, Card, DatasetConfig, EpochReport, LearningRow, TrainConfig, Windows};
+use anyhow::{Context, Result};
+use indicatif::ProgressBar;
+use slipstream_estimator::learned::{self, LearnedConfig, McDropout};
+use slipstream_sweep::Spec;
+use std::path::{Path, PathBuf};
+
+/// The project's bar, then `prefix COUNTER (eta)`.
+fn progress_bar(len: u64, counter: &str, prefix: &str) -> ProgressBar {
+    let bar = slipstream_report::progress_bar(len, &format!("{{prefix}} {counter} (eta {{eta}})"));
+    bar.set_prefix(prefix.to_owned());
+    bar
+}
+
+/// A progress bar over the epochs of one network, or a line every 10 epochs without a
+/// terminal.
+fn epoch_progress(name: &str, epochs: usize) -> (ProgressBar, impl FnMut(&EpochReport) + '_) {
+    let bar = progress_bar(epochs as u64, "epoch {pos}/{len} {msg}", name);
+    let handle = bar.clone();
+    let report = move |r: &EpochReport| {
+        handle.set_position(r.epoch as u64);
+        handle.set_message(format!(
+            "loss {:.2e} val RMSE {:.4}",
+            r.loss, r.validation_rmse
+        ));
+        if handle.is_hidden() && (r.epoch % 10 == 0 || r.epoch == r.epochs) {
+            eprintln!(
+                "{name}: epoch {}/{} loss {:.3e} validation RMSE {:.4} ({:.0} s)",
+                r.epoch, r.epochs, r.loss, r.validation_rmse, r.elapsed_s
+            );
+        }
+    };
+    (bar, report)
+}
+
+/// Writes `bytes` to `path` through a temporary file, so a failed run leaves the old file.
+fn write_atomically(path: &Path, bytes: &[u8]) -> Result<()> {
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, bytes).with_context(|| format!("cannot write {}", tmp.display()))?;
+    std::fs::rename(&tmp, path)
+        .with_context(|| format!("cannot move {} to {}", tmp.display(), path.display()))
+}
+
+/// What the paper's training writes, and how.
+#[derive(Debug, Clone)]
+pub struct PaperOptions {
+    /// Epochs per network.
+    pub epochs: usize,
+    /// Seed of the dataset, the initial weights, the batch order and the dropout masks.
+    pub seed: u64,
+    /// Folder for mlp-s.safetensors, mlp-d.safetensors and card.json.
+    pub out: PathBuf,
+}
+
+/// `mlp-s` and `mlp-d` trained on the paper's dataset, written to `out` with their card; the
+/// card (its learning rows are the report) and where it went.
+pub fn train_paper(args: &PaperOptions) -> Result<(Card, PathBuf)> {
+    let epochs = args.epochs;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("cannot create {}", args.out.display()))?;
+    let dataset_config = DatasetConfig {
+        seed: args.seed,
+        ..DatasetConfig::default()
+    };
+    let dataset = dataset_config.generate();
+    eprintln!(
+        "dataset: {} curves × {} windows → train {} / validation {} / test {}; D, W, S {} each",
+        dataset_config.curves,
+        dataset_config.windows_per_curve(),
+        dataset.train.len(),
+        dataset.validation.len(),
+        dataset.test.len(),
+        dataset.dry.len()
+    );
+
+    let mut configs = Vec::new();
+    let mut best_epochs = Vec::new();
+    let mut seconds = 0.0;
+    let mut files = Vec::new();
+    for (name, dropout) in [("mlp-s", 0.0), ("mlp-d", 0.075)] {
+        let config = TrainConfig {
+            epochs,
+            ..TrainConfig::paper(dropout, args.seed)
+        };
+        let (bar, report) = epoch_progress(name, config.epochs);
+        let trained =
+            crate::train(&dataset, &config, report).with_context(|| format!("training {name}"))?;
+        bar.finish();
+        let path = args.out.join(format!("{name}.safetensors"));
+        write_atomically(&path, &trained.safetensors)?;
+        eprintln!(
+            "{name}: kept epoch {} (validation RMSE {:.4}), {:.0} s → {}",
+            trained.best_epoch,
+            trained.best_validation_rmse,
+            trained.seconds,
+            path.display()
+        );
+        seconds += trained.seconds;
+        best_epochs.push(trained.best_epoch);
+        configs.push(config);
+        files.push(path);
+    }
+
+    // Score what was written, with the kernel the estimator runs.
+    let mc = LearnedConfig::default();
+    let mut rows: Vec<LearningRow> = Vec::new();
+    let mut standard = learned::load_file(&files[0])?;
+    rows.push(evaluate("mlp-s", &mut standard, None, &dataset));
+    let mut dropout = learned::load_file(&files[1])?;
+    let mut kernel = McDropout::new(&dropout, mc.passes, mc.seed)?;
+    rows.push(evaluate("mlp-d", &mut dropout, Some(&mut kernel), &dataset));
+
+    let mean = dataset.train.mean_target();
+    let card = Card {
+        dataset: dataset_config,
+        split: dataset.split.clone(),
+        training: configs,
+        seed: args.seed,
+        epochs,
+        best_epochs,
+        training_seconds: seconds,
+        mc_passes: mc.passes,
+        mc_seed: mc.seed,
+        learning: rows.clone(),
+        baseline_test_rmse: dataset.test.rmse_of_mean(mean),
+    };
+    let card_path = args.out.join("card.json");
+    write_atomically(
+        &card_path,
+        (serde_json::to_string_pretty(&card)? + "\n").as_bytes(),
+    )?;
+
+    Ok((card, card_path))
+}
+
+/// One round of `mlp-cl`'s training, as its card records it.
+#[derive(Debug, serde::Serialize)]
+pub struct Round {
+    pub round: usize,
+    pub drivers: String,
+    pub runs: [u64; 2],
+    pub new_windows: usize,
+    pub windows: usize,
+    pub best_epoch: usize,
+    pub validation_rmse: f64,
+    pub collect_seconds: f64,
+    pub train_seconds: f64,
+}
+
+/// `mlp-cl.card.json`.
+#[derive(Debug, serde::Serialize)]
+pub struct ClosedLoopCard {
+    pub spec: String,
+    pub spec_seed: u64,
+    pub validation_runs: [u64; 2],
+    pub validation_windows: usize,
+    pub keep_every_sample: u64,
+    pub training: TrainConfig,
+    pub rounds: Vec<Round>,
+}
+
+/// What `mlp-cl`'s DAgger training runs on, and where it writes.
+#[derive(Debug, Clone)]
+pub struct ClosedLoopOptions {
+    /// The sweep spec whose runways the runs brake on.
+    pub spec: PathBuf,
+    /// Collection rounds (the first driven by rls-cd, gt and fixed, the others by the network
+    /// of the round before).
+    pub rounds: usize,
+    /// New runways per round.
+    pub runs: u64,
+    /// Epochs per round.
+    pub epochs: usize,
+    /// Seed of the initial weights and the batch order.
+    pub seed: u64,
+    /// Folder for mlp-cl.safetensors and mlp-cl.card.json.
+    pub out: PathBuf,
+}
+
+/// Collects one round's windows with a progress bar.
+fn collect_round(
+    spec: &Spec,
+    runs: std::ops::Range<u64>,
+    drivers: &Drivers,
+    what: &str,
+) -> Result<Windows> {
+    let bar = progress_bar(runs.end - runs.start, "run {pos}/{len}", what);
+    let tick = || bar.inc(1);
+    let windows = closed_loop::collect(spec, runs, drivers, &Collect::default(), &tick)?;
+    bar.finish_and_clear();
+    Ok(windows)
+}
+
+/// `mlp-cl`: DAgger rounds over a sweep's runways, each collecting closed-loop windows (the
+/// network of the round before driving) and training on all windows so far; the weights and
+/// card written to `out`. The card, the weights' path and the card's.
+pub fn train_closed_loop(args: &ClosedLoopOptions) -> Result<(ClosedLoopCard, PathBuf, PathBuf)> {
+    let spec = Spec::load(&args.spec)?;
+    if args.rounds == 0 || args.runs == 0 {
+        anyhow::bail!("--rounds and --runs must be positive");
+    }
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("cannot create {}", args.out.display()))?;
+    // The networks of the rounds drive from here; removed at the end.
+    let scratch = args.out.join(".mlp-cl-rounds");
+    std::fs::create_dir_all(&scratch)
+        .with_context(|| format!("cannot create {}", scratch.display()))?;
+    let config = TrainConfig {
+        epochs: args.epochs,
+        ..TrainConfig::paper(0.0, args.seed)
+    };
+    let seed_drivers = Drivers::Seed {
+        fixed_slips: [0.03, 0.35],
+    };
+    // Validation runways lie beyond every round's: never trained on.
+    let validation_runs = [1_000_000, 1_000_000 + (args.runs / 3).max(1)];
+    let validation = collect_round(
+        &spec,
+        validation_runs[0]..validation_runs[1],
+        &seed_drivers,
+        "validation",
+    )?;
+    eprintln!(
+        "validation: {} windows from runs {}..{} of `{}`",
+        validation.len(),
+        validation_runs[0],
+        validation_runs[1],
+        spec.name
+    );
+    let mut windows = Windows::default();
+    let mut rounds = Vec::new();
+    let mut best = Vec::new();
+    for round in 0..args.rounds {
+        let runs = round as u64 * args.runs..(round as u64 + 1) * args.runs;
+        let (drivers, who) = if round == 0 {
+            (seed_drivers.clone(), "rls-cd, gt, fixed")
+        } else {
+            (Drivers::Network(scratch.clone()), "mlp-cl")
+        };
+        let started = std::time::Instant::now();
+        let new = collect_round(&spec, runs.clone(), &drivers, &format!("round {round}"))?;
+        let collect_seconds = started.elapsed().as_secs_f64();
+        let new_windows = new.len();
+        windows.append(new);
+        eprintln!(
+            "round {round}: {new_windows} new windows driven by {who} ({collect_seconds:.0} s), {} in all",
+            windows.len()
+        );
+        let (bar, report) = epoch_progress("mlp-cl", config.epochs);
+        let trained = crate::train_on(&windows, &validation, &config, report)
+            .with_context(|| format!("training mlp-cl, round {round}"))?;
+        bar.finish();
+        write_atomically(&scratch.join("mlp-cl.safetensors"), &trained.safetensors)?;
+        rounds.push(Round {
+            round,
+            drivers: who.to_owned(),
+            runs: [runs.start, runs.end],
+            new_windows,
+            windows: windows.len(),
+            best_epoch: trained.best_epoch,
+            validation_rmse: trained.best_validation_rmse,
+            collect_seconds,
+            train_seconds: trained.seconds,
+        });
+        best = trained.safetensors;
+    }
+    let path = args.out.join("mlp-cl.safetensors");
+    write_atomically(&path, &best)?;
+    std::fs::remove_dir_all(&scratch)
+        .with_context(|| format!("cannot remove {}", scratch.display()))?;
+    let card = ClosedLoopCard {
+        spec: args.spec.display().to_string(),
+        spec_seed: spec.seed,
+        validation_runs,
+        validation_windows: validation.len(),
+        keep_every_sample: Collect::default().keep_every,
+        training: config,
+        rounds,
+    };
+    let card_path = args.out.join("mlp-cl.card.json");
+    write_atomically(
+        &card_path,
+        (serde_json::to_string_pretty(&card)? + "\n").as_bytes(),
+    )?;
+    Ok((card, path, card_path))
+}
