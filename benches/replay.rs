@@ -18,7 +18,7 @@ fn main() {
     ));
     let mut recorder = slipstream_recorder::Recorder::create(
         &path,
-        &Manifest::new(&spec, &config, Mode::Lockstep, 0).to_metadata(),
+        &Manifest::new(&spec, &config, Mode::Lockstep, &Default::default(), 0).to_metadata(),
         0,
     )
     .unwrap();

@@ -147,6 +147,9 @@ struct RunArgs {
     #[arg(long, value_name = "HZ", default_value_t = slipstream_run::DEFAULT_LIVE_RATE_HZ,
           requires = "live")]
     live_rate: f64,
+    /// The scheduling study's settings (docs/timing.md#scheduling-and-placement).
+    #[command(flatten, next_help_heading = "Scheduling")]
+    scheduling: slipstream_run::Scheduling,
 }
 
 /// `runs/SCENARIO-VARIANT-YYYYMMDDTHHMMSSZ.mcap`, from the UTC time now.
@@ -184,6 +187,7 @@ fn run_stack(args: RunArgs) -> Result<()> {
     let options = LaunchOptions {
         mode: args.mode,
         overrun: args.overrun,
+        scheduling: args.scheduling.clone(),
         sink,
         record,
         live: args
@@ -348,13 +352,8 @@ fn inspect(file: &std::path::Path) -> Result<()> {
     match &i.manifest {
         Some(manifest) => {
             text += "manifest:\n";
-            for (key, value) in manifest {
-                let value = if value.contains('\n') {
-                    format!("({} lines)", value.lines().count())
-                } else {
-                    value.clone()
-                };
-                text += &format!("  {key:<28} {value}\n");
+            for (key, value) in slipstream_run::manifest::readable(manifest) {
+                text += &format!("  {key:<40} {value}\n");
             }
         }
         None => text += "no run manifest\n",

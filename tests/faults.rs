@@ -27,14 +27,6 @@ enum Fault {
     Stop50ms,
 }
 
-fn signal(pid: u32, name: &str) {
-    Command::new("kill")
-        .args([name, &pid.to_string()])
-        .stderr(Stdio::null())
-        .status()
-        .unwrap();
-}
-
 /// Ticks missing from the recording: in every fixed-layout topic the ticks (the first field
 /// of each sample, after the CDR header) must run on by one from the first recorded to the
 /// last, except across the ticks a realtime plant skipped after an overrun (the `skip`
@@ -120,9 +112,7 @@ fn inject(dir: &Path, mode: &str, victim: &str, fault: Fault, at_tick: usize) ->
         Fault::Kill => signal(pid, "-KILL"),
         Fault::Term => signal(pid, "-TERM"),
         Fault::Stop50ms => {
-            signal(pid, "-STOP");
-            std::thread::sleep(Duration::from_millis(50));
-            signal(pid, "-CONT");
+            pause(pid, Duration::from_millis(50));
         }
     }
     let (out, _) = wait_with_timeout(launcher, Duration::from_secs(90));

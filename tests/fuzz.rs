@@ -28,7 +28,7 @@ fn recording() -> &'static [u8] {
             std::env::temp_dir().join(format!("slipstream-fuzz-{}.mcap", std::process::id()));
         let mut recorder = slipstream_recorder::Recorder::create(
             &path,
-            &Manifest::new(&spec, &config, Mode::Lockstep, 0).to_metadata(),
+            &Manifest::new(&spec, &config, Mode::Lockstep, &Default::default(), 0).to_metadata(),
             0,
         )
         .unwrap();

@@ -170,10 +170,7 @@ fn killing_a_service_stops_the_stack_and_the_next_run_is_clean() {
         wait_for_ticks(&scratch("killed.csv"), 300);
         let pid = services.iter().find(|(_, n)| n == victim).unwrap().0;
         let killed = Instant::now();
-        Command::new("kill")
-            .args(["-9", &pid.to_string()])
-            .status()
-            .unwrap();
+        signal(pid, "-9");
         let (out, _) = wait_with_timeout(launcher, Duration::from_secs(5));
         let stopped_after = killed.elapsed();
         println!("{victim} killed: the stack stopped after {stopped_after:?}");
@@ -361,15 +358,7 @@ fn realtime_controller_falls_back_when_the_estimator_stalls() {
         .unwrap()
         .0
         .to_string();
-    Command::new("kill")
-        .args(["-STOP", &estimator])
-        .status()
-        .unwrap();
-    std::thread::sleep(Duration::from_millis(200));
-    Command::new("kill")
-        .args(["-CONT", &estimator])
-        .status()
-        .unwrap();
+    pause(estimator, Duration::from_millis(200));
     let (out, _) = wait_with_timeout(launcher, Duration::from_secs(30));
     let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
     let summary = json(&out);
@@ -421,15 +410,7 @@ fn a_5_ms_plant_stall_is_one_overrun_and_not_a_cascade_of_misses() {
             .unwrap()
             .0
             .to_string();
-        Command::new("kill")
-            .args(["-STOP", &plant])
-            .status()
-            .unwrap();
-        std::thread::sleep(Duration::from_millis(5));
-        Command::new("kill")
-            .args(["-CONT", &plant])
-            .status()
-            .unwrap();
+        pause(plant, Duration::from_millis(5));
         let (out, _) = wait_with_timeout(launcher, Duration::from_secs(30));
         let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
         assert!(out.status.success(), "{policy}: {stderr}");
@@ -494,15 +475,7 @@ fn a_recorder_that_falls_behind_in_realtime_is_reported_loudly() {
         .0
         .to_string();
     // Stopped for longer than its 256-sample queues last at 1 kHz.
-    Command::new("kill")
-        .args(["-STOP", &recorder])
-        .status()
-        .unwrap();
-    std::thread::sleep(Duration::from_millis(600));
-    Command::new("kill")
-        .args(["-CONT", &recorder])
-        .status()
-        .unwrap();
+    pause(recorder, Duration::from_millis(600));
     let (out, _) = wait_with_timeout(launcher, Duration::from_secs(30));
     let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
     let summary = json(&out);

@@ -125,12 +125,12 @@ pub enum Placement {
     Observer,
 }
 
-/// Pins the calling thread (and the threads it starts from now on) as `placement` says, or as
-/// `SLIPSTREAM_AFFINITY` says for `role` if it is set. With fewer than two cores to choose
-/// from, it leaves the thread where it is.
-pub fn place(role: &str, placement: Placement) {
-    if std::env::var_os("SLIPSTREAM_AFFINITY").is_some() {
-        pin_from_env(role);
+/// Pins the calling thread (and the threads it starts from now on) to `cores` if given (a
+/// run's `--affinity`), else as `placement` says. With fewer than two cores to choose from, the
+/// default placement leaves the thread where it is.
+pub fn place(placement: Placement, cores: Option<&[usize]>) {
+    if let Some(cores) = cores {
+        pin(cores);
         return;
     }
     let Ok(allowed) = nix::sched::sched_getaffinity(Pid::from_raw(0)) else {
@@ -156,22 +156,12 @@ pub fn place(role: &str, placement: Placement) {
     let _ = nix::sched::sched_setaffinity(Pid::from_raw(0), &set);
 }
 
-/// Pins the calling thread to the cores `SLIPSTREAM_AFFINITY` names for `role`
-/// (`plant=0,estimator=1,controller=0,observers=1`: the scheduling study's), if it names any.
-pub fn pin_from_env(role: &str) {
-    let Ok(spec) = std::env::var("SLIPSTREAM_AFFINITY") else {
-        return;
-    };
+/// Pins the calling thread to `cores` (those the machine has; none valid leaves it as it is).
+pub fn pin(cores: &[usize]) {
     let mut set = nix::sched::CpuSet::new();
     let mut any = false;
-    for entry in spec.split(',') {
-        if let Some((r, cores)) = entry.split_once('=') {
-            if r == role {
-                for core in cores.split('+').filter_map(|c| c.parse().ok()) {
-                    any |= set.set(core).is_ok();
-                }
-            }
-        }
+    for &core in cores {
+        any |= set.set(core).is_ok();
     }
     if any {
         let _ = nix::sched::sched_setaffinity(Pid::from_raw(0), &set);

@@ -10,12 +10,15 @@
 use anyhow::{Context as _, Result};
 use clap::Parser;
 use foxglove::websocket::{Capability, ServerListener};
-use foxglove::{Context, PartialMetadata, RawChannel, Schema, WebSocketServer};
+use foxglove::{
+    Context, PartialMetadata, RawChannel, Schema, WebSocketServer, WebSocketServerHandle,
+};
 use slipstream_ipc::{self as ipc, Stack, Sub};
 use slipstream_live::{OutboxNotices, Pace};
 use slipstream_recorder::{log_cdr, CHANNELS};
 use slipstream_run::{LiveAddress, LiveReport, Mode};
 use slipstream_schemas::{Log, Sample as _, Timing, TOPICS};
+use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -136,12 +139,42 @@ fn run(args: &Args) -> Result<LiveReport> {
     let born = Instant::now();
     if args.mode == Mode::Realtime {
         // Before the server's threads start, so that they inherit it.
-        ipc::process::place("observers", ipc::process::Placement::Observer);
+        ipc::process::place(ipc::process::Placement::Observer, None);
     }
     let overflows = Arc::new(AtomicU64::new(0));
     // Refused only if one is set already, which nothing here does.
     let _ = tracing::subscriber::set_global_default(OutboxNotices(overflows.clone()));
     let context = Context::new();
+    let mut relays = relays(&context, args.rate)?;
+    let clients = Arc::new(Clients::default());
+    let server = WebSocketServer::new()
+        .context(&context)
+        .name("slipstream")
+        .bind(args.bind.host.clone(), args.bind.port)
+        .capabilities([Capability::Time])
+        .listener(clients.clone())
+        .start_blocking()
+        .with_context(|| format!("cannot listen on {}", args.bind))?;
+
+    let stack = Stack::supervised(&args.namespace, "live")?;
+    // Ready: the launcher starts the services once it reads this line.
+    println!("listening on {}", args.bind.url());
+    let skipped = relay_until_stopped(&stack, &server, &clients, &mut relays, args.start_epoch_ns)?;
+    stop(server);
+    Ok(LiveReport {
+        received: counts(&relays, |r| r.received),
+        forwarded: counts(&relays, |r| r.forwarded),
+        lost: lost(&relays, skipped),
+        connections: clients.connections.load(Ordering::Relaxed),
+        peak_clients: clients.peak.load(Ordering::Relaxed),
+        outbox_overflows: overflows.load(Ordering::Relaxed),
+        cpu_s: ipc::process::cpu_time().as_secs_f64(),
+        wall_s: born.elapsed().as_secs_f64(),
+    })
+}
+
+/// One relay per channel, in [`CHANNELS`] order, each with its Foxglove channel in `context`.
+fn relays(context: &Arc<Context>, rate: f64) -> Result<Vec<Relay>> {
     let mut relays = Vec::with_capacity(CHANNELS.len());
     for def in &CHANNELS {
         let channel = context
@@ -158,7 +191,7 @@ fn run(args: &Args) -> Result<LiveReport> {
         let pace = if def.topic == Log::TOPIC {
             Pace::unlimited()
         } else {
-            Pace::per_second(args.rate)
+            Pace::per_second(rate)
         };
         relays.push(Relay {
             channel,
@@ -170,26 +203,24 @@ fn run(args: &Args) -> Result<LiveReport> {
             message: Vec::with_capacity(512),
         });
     }
-    let clients = Arc::new(Clients::default());
-    let server = WebSocketServer::new()
-        .context(&context)
-        .name("slipstream")
-        .bind(args.bind.host.clone(), args.bind.port)
-        .capabilities([Capability::Time])
-        .listener(clients.clone())
-        .start_blocking()
-        .with_context(|| format!("cannot listen on {}", args.bind))?;
+    Ok(relays)
+}
 
-    let stack = Stack::supervised(&args.namespace, "live")?;
-    // Ready: the launcher starts the services once it reads this line.
-    println!("listening on {}", args.bind.url());
-    let start = args.start_epoch_ns;
-    let [rm, rt, re, rc, rti, rl] = relays.as_mut_slice() else {
+/// Relays the stack's channels while a client watches, until the stack is told to stop (and
+/// what was queued then is drained). Returns the ticks the plant skipped after overruns (not
+/// lost), from the timings received.
+fn relay_until_stopped(
+    stack: &Stack,
+    server: &WebSocketServerHandle,
+    clients: &Clients,
+    relays: &mut [Relay],
+    start: u64,
+) -> Result<u64> {
+    let [rm, rt, re, rc, rti, rl] = relays else {
         unreachable!("one relay per channel");
     };
     // Subscribed only while a client is connected.
     let mut channels: Option<ipc::AllChannels> = None;
-    // Ticks the plant skipped after overruns (not lost), from the timings received.
     let mut skipped = 0u64;
     loop {
         let finishing = stack.termination_requested();
@@ -200,22 +231,9 @@ fn run(args: &Args) -> Result<LiveReport> {
                 relay.last_tick = None;
             }
         }
-        while let Some((m, t, e, c, ti, l)) = &channels {
-            let mut any = drain(m, rm, start, (|_: &_| (), |_| ()))?;
-            // The run's simulated time goes out with the truth.
-            let time = |t_ns| server.broadcast_time(start + t_ns);
-            any |= drain(t, rt, start, (|_: &_| (), time))?;
-            any |= drain(e, re, start, (|_: &_| (), |_| ()))?;
-            any |= drain(c, rc, start, (|_: &_| (), |_| ()))?;
-            let skips = |timing: &Timing| skipped += timing.skipped_ticks;
-            any |= drain(ti, rti, start, (skips, |_| ()))?;
-            let now = Instant::now();
-            while let Some(s) = l.receive()? {
-                any = true;
-                let log = *s.payload();
-                rl.offer(now, start + log.t_ns, |out| log_cdr(&log, start, out));
-            }
-            if !any {
+        while let Some(subs) = &channels {
+            let relays = [&mut *rm, &mut *rt, &mut *re, &mut *rc, &mut *rti, &mut *rl];
+            if !drain_all(subs, relays, server, start, &mut skipped)? {
                 break;
             }
         }
@@ -230,6 +248,38 @@ fn run(args: &Args) -> Result<LiveReport> {
         // loop's core from it for nothing.
         std::thread::sleep(if channels.is_some() { POLL } else { IDLE });
     }
+    Ok(skipped)
+}
+
+/// Takes everything queued on the six channels once, each into its relay (in
+/// [`CHANNELS`] order); adds the ticks the timings say were skipped to `skipped`. Returns
+/// whether there was any.
+fn drain_all(
+    (m, t, e, c, ti, l): &ipc::AllChannels,
+    [rm, rt, re, rc, rti, rl]: [&mut Relay; 6],
+    server: &WebSocketServerHandle,
+    start: u64,
+    skipped: &mut u64,
+) -> Result<bool> {
+    let mut any = drain(m, rm, start, (|_: &_| (), |_| ()))?;
+    // The run's simulated time goes out with the truth.
+    let time = |t_ns| server.broadcast_time(start + t_ns);
+    any |= drain(t, rt, start, (|_: &_| (), time))?;
+    any |= drain(e, re, start, (|_: &_| (), |_| ()))?;
+    any |= drain(c, rc, start, (|_: &_| (), |_| ()))?;
+    let skips = |timing: &Timing| *skipped += timing.skipped_ticks;
+    any |= drain(ti, rti, start, (skips, |_| ()))?;
+    let now = Instant::now();
+    while let Some(s) = l.receive()? {
+        any = true;
+        let log = *s.payload();
+        rl.offer(now, start + log.t_ns, |out| log_cdr(&log, start, out));
+    }
+    Ok(any)
+}
+
+/// Stops the server once the clients had time for what is queued.
+fn stop(server: WebSocketServerHandle) {
     // The last samples (the run's end, its last log line) are still in the clients' outboxes.
     std::thread::sleep(LINGER);
     // A client that reads nothing never completes a graceful close: wait a little, then go
@@ -241,29 +291,26 @@ fn run(args: &Args) -> Result<LiveReport> {
         let _ = stopped_tx.send(());
     });
     let _ = stopped.recv_timeout(SHUTDOWN);
-    let counts = |f: fn(&Relay) -> u64| {
-        TOPICS
-            .iter()
-            .map(|t| t.to_string())
-            .zip(relays.iter().map(f))
-            .collect()
-    };
-    let lost = TOPICS
+}
+
+/// One count of every relay, by topic.
+fn counts(relays: &[Relay], count: fn(&Relay) -> u64) -> BTreeMap<String, u64> {
+    TOPICS
         .iter()
-        .zip(&relays)
+        .map(|t| t.to_string())
+        .zip(relays.iter().map(count))
+        .collect()
+}
+
+/// The ticks missing on each channel but the log (which has no ticks), less those the plant
+/// skipped: those were never published.
+fn lost(relays: &[Relay], skipped: u64) -> BTreeMap<String, u64> {
+    TOPICS
+        .iter()
+        .zip(relays)
         .filter(|(topic, _)| **topic != Log::TOPIC)
         .map(|(topic, r)| (topic.to_string(), r.gaps.saturating_sub(skipped)))
-        .collect();
-    Ok(LiveReport {
-        received: counts(|r| r.received),
-        forwarded: counts(|r| r.forwarded),
-        lost,
-        connections: clients.connections.load(Ordering::Relaxed),
-        peak_clients: clients.peak.load(Ordering::Relaxed),
-        outbox_overflows: overflows.load(Ordering::Relaxed),
-        cpu_s: ipc::process::cpu_time().as_secs_f64(),
-        wall_s: born.elapsed().as_secs_f64(),
-    })
+        .collect()
 }
 
 fn main() -> std::process::ExitCode {

@@ -38,11 +38,14 @@ fn run(args: &Args) -> Result<[u64; 6]> {
         .context("reading the run manifest (JSON) on stdin")?;
     // In lockstep the loop keeps both cores busy: compress once the run is over. In realtime
     // keep off the loop's core.
+    let cores = manifest.scheduling.cores("observers");
     let compress = if manifest.mode == "lockstep" {
-        ipc::process::pin_from_env("observers");
+        if let Some(cores) = cores {
+            ipc::process::pin(cores);
+        }
         Compress::AtFinish
     } else {
-        ipc::process::place("observers", ipc::process::Placement::Observer);
+        ipc::process::place(ipc::process::Placement::Observer, cores);
         Compress::Inline
     };
     let recorder = Recorder::create_with(

@@ -2,8 +2,11 @@
 //!
 //! It travels to the recorder as JSON (serde) and is stored in the MCAP file as the key–value
 //! metadata record `slipstream.run`, one key per field, so that Foxglove and `slipstream inspect`
-//! show it as a table.
+//! show it as a table. The configurations are JSON objects (docs/recording.md#run-manifest);
+//! `manifest_version` says which layout a file has, and files of version 1 (configurations as
+//! Rust debug text) still read.
 
+use crate::scheduling::Scheduling;
 use crate::spec::{Mode, RunSpec};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
@@ -19,9 +22,15 @@ pub fn sha256_hex(bytes: &[u8]) -> String {
         .collect()
 }
 
+/// The layout of [`Manifest`] that this build writes: 2 has the configurations as JSON objects
+/// and the scheduling settings; 1 (no `manifest_version` key) had them as Rust debug text.
+pub const MANIFEST_VERSION: u32 = 2;
+
 /// What a recording keeps of the run that made it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Manifest {
+    /// The layout of this manifest ([`MANIFEST_VERSION`] when written by this build).
+    pub manifest_version: u32,
     /// `slipstream VERSION`.
     pub software: String,
     pub scenario: String,
@@ -30,10 +39,12 @@ pub struct Manifest {
     /// The scenario's TOML, so the run can be repeated without the file.
     pub scenario_text: String,
     pub estimator: String,
-    /// The estimator configuration, in Rust's debug notation.
-    pub estimator_config: String,
-    /// The controller configuration, in Rust's debug notation.
-    pub controller: String,
+    /// The estimator configuration, a JSON object (a string in files of version 1).
+    pub estimator_config: serde_json::Value,
+    /// The controller configuration, a JSON object (a string in files of version 1).
+    pub controller: serde_json::Value,
+    /// How the processes were scheduled (the defaults in files of version 1).
+    pub scheduling: Scheduling,
     #[serde(rename = "loop")]
     pub loop_mode: String,
     pub seed: u64,
@@ -59,7 +70,13 @@ pub enum ManifestError {
 
 impl Manifest {
     /// The manifest of a run about to start.
-    pub fn new(spec: &RunSpec, config: &RunConfig, mode: Mode, start_epoch_ns: u64) -> Self {
+    pub fn new(
+        spec: &RunSpec,
+        config: &RunConfig,
+        mode: Mode,
+        scheduling: &Scheduling,
+        start_epoch_ns: u64,
+    ) -> Self {
         let models = NetworkKind::ALL
             .iter()
             .map(|&kind| {
@@ -71,23 +88,27 @@ impl Manifest {
                 (kind.file_name().to_owned(), hash)
             })
             .collect();
+        // Plain data, so these cannot fail; a null would still leave the manifest readable.
+        let json = |v: serde_json::Result<serde_json::Value>| v.unwrap_or_default();
         Self {
+            manifest_version: MANIFEST_VERSION,
             software: format!("slipstream {}", env!("CARGO_PKG_VERSION")),
             scenario: config.scenario.name.clone(),
             scenario_file: config.scenario.file.clone(),
             scenario_text: config.scenario.text.clone(),
             estimator: config.estimator.variant.name().to_owned(),
-            estimator_config: format!("{:?}", config.estimator),
-            controller: format!("{:?}", config.controller_config()),
+            estimator_config: json(serde_json::to_value(&config.estimator)),
+            controller: json(serde_json::to_value(config.controller_config())),
+            scheduling: scheduling.clone(),
             loop_mode: config.loop_mode().name().to_owned(),
             seed: config.seed(),
             mode: mode.name().to_owned(),
             start_epoch_ns,
-            command_line: format!(
-                "slipstream run --mode {} {}",
-                mode.name(),
-                spec.to_args().join(" ")
-            ),
+            command_line: std::iter::once(format!("slipstream run --mode {}", mode.name()))
+                .chain(spec.to_args())
+                .chain(scheduling.to_args())
+                .collect::<Vec<_>>()
+                .join(" "),
             run_args: spec.to_args(),
             models,
         }
@@ -100,13 +121,22 @@ impl Manifest {
         let mut put = |k: &str, v: String| {
             m.insert(k.to_owned(), v);
         };
+        let json = |v: &serde_json::Value| match v {
+            serde_json::Value::String(text) => text.clone(),
+            other => other.to_string(),
+        };
+        put("manifest_version", self.manifest_version.to_string());
         put("software", self.software.clone());
         put("scenario", self.scenario.clone());
         put("scenario_file", self.scenario_file.clone());
         put("scenario_text", self.scenario_text.clone());
         put("estimator", self.estimator.clone());
-        put("estimator_config", self.estimator_config.clone());
-        put("controller", self.controller.clone());
+        put("estimator_config", json(&self.estimator_config));
+        put("controller", json(&self.controller));
+        put(
+            "scheduling",
+            serde_json::to_string(&self.scheduling).unwrap_or_default(),
+        );
         put("loop", self.loop_mode.clone());
         put("seed", self.seed.to_string());
         put("mode", self.mode.clone());
@@ -138,14 +168,38 @@ impl Manifest {
                 field: "run_args",
                 reason: e.to_string(),
             })?;
+        let version = match m.get("manifest_version") {
+            None => 1,
+            Some(_) => number("manifest_version")? as u32,
+        };
+        // Version 1 kept the configurations as debug text: kept as the strings they are.
+        let config = |field: &'static str| -> Result<serde_json::Value, ManifestError> {
+            let text = text(field)?;
+            if version < 2 {
+                return Ok(serde_json::Value::String(text));
+            }
+            serde_json::from_str(&text).map_err(|e| ManifestError::Bad {
+                field,
+                reason: e.to_string(),
+            })
+        };
+        let scheduling = match m.get("scheduling") {
+            None => Scheduling::default(),
+            Some(text) => serde_json::from_str(text).map_err(|e| ManifestError::Bad {
+                field: "scheduling",
+                reason: e.to_string(),
+            })?,
+        };
         Ok(Self {
+            manifest_version: version,
             software: text("software")?,
             scenario: text("scenario")?,
             scenario_file: text("scenario_file")?,
             scenario_text: text("scenario_text")?,
             estimator: text("estimator")?,
-            estimator_config: text("estimator_config")?,
-            controller: text("controller")?,
+            estimator_config: config("estimator_config")?,
+            controller: config("controller")?,
+            scheduling,
             loop_mode: text("loop")?,
             seed: number("seed")?,
             mode: text("mode")?,
@@ -158,6 +212,32 @@ impl Manifest {
                 .collect(),
         })
     }
+}
+
+/// The manifest's metadata pairs as `key value` lines for a person: each JSON configuration
+/// spread into one line per setting (`controller.profile.kp 1.0`), long texts as a line count.
+pub fn readable(metadata: &BTreeMap<String, String>) -> Vec<(String, String)> {
+    fn spread(key: &str, value: &serde_json::Value, out: &mut Vec<(String, String)>) {
+        match value {
+            serde_json::Value::Object(map) if !map.is_empty() => {
+                for (k, v) in map {
+                    spread(&format!("{key}.{k}"), v, out);
+                }
+            }
+            other => out.push((key.to_owned(), other.to_string())),
+        }
+    }
+    let mut out = Vec::new();
+    for (key, value) in metadata {
+        match serde_json::from_str::<serde_json::Value>(value) {
+            Ok(json @ serde_json::Value::Object(_)) => spread(key, &json, &mut out),
+            _ if value.contains('\n') => {
+                out.push((key.clone(), format!("({} lines)", value.lines().count())))
+            }
+            _ => out.push((key.clone(), value.clone())),
+        }
+    }
+    out
 }
 
 #[cfg(test)]
@@ -179,7 +259,18 @@ mod tests {
     fn manifest_survives_json_and_metadata() {
         let spec = RunSpec::new("dws", VariantCode::Kal);
         let config = spec.run_config().unwrap();
-        let manifest = Manifest::new(&spec, &config, Mode::Realtime, 42);
+        let scheduling = Scheduling {
+            spin_us: Some(20),
+            ..Scheduling::default()
+        };
+        let manifest = Manifest::new(&spec, &config, Mode::Realtime, &scheduling, 42);
+        assert_eq!(manifest.controller["profile"]["kp"], 1.0);
+        assert_eq!(manifest.estimator_config["variant"], "kal");
+        assert!(
+            manifest.command_line.ends_with("--spin-us 20"),
+            "{}",
+            manifest.command_line
+        );
         let json = serde_json::to_string(&manifest).unwrap();
         assert_eq!(serde_json::from_str::<Manifest>(&json).unwrap(), manifest);
         let back = Manifest::from_metadata(&manifest.to_metadata()).unwrap();
@@ -191,5 +282,33 @@ mod tests {
             Manifest::from_metadata(&cut),
             Err(ManifestError::Missing("seed"))
         );
+        let lines = readable(&manifest.to_metadata());
+        assert!(
+            lines.contains(&("controller.profile.kp".into(), "1.0".into())),
+            "{lines:?}"
+        );
+        assert!(
+            lines.contains(&("scheduling.spin_us".into(), "20".into())),
+            "{lines:?}"
+        );
+    }
+
+    #[test]
+    fn a_version_1_manifest_still_reads() {
+        let spec = RunSpec::new("dws", VariantCode::Kal);
+        let config = spec.run_config().unwrap();
+        let mut old =
+            Manifest::new(&spec, &config, Mode::Lockstep, &Scheduling::default(), 7).to_metadata();
+        old.remove("manifest_version");
+        old.remove("scheduling");
+        old.insert(
+            "controller".into(),
+            "ControllerConfig { profile: .. }".into(),
+        );
+        let back = Manifest::from_metadata(&old).unwrap();
+        assert_eq!(back.manifest_version, 1);
+        assert_eq!(back.controller, "ControllerConfig { profile: .. }");
+        assert_eq!(back.scheduling, Scheduling::default());
+        assert_eq!(back.run_args, spec.to_args());
     }
 }

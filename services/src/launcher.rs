@@ -7,9 +7,9 @@ use serde::Serialize;
 use slipstream_ipc::process::{signal_name, terminate, TERMINATED_EXIT_CODE};
 use slipstream_ipc::{self as ipc, Stack};
 use slipstream_plant::PlantStatus;
-use slipstream_run::{LiveAddress, LiveReport, Manifest, Mode, Overrun, RunSpec};
+use slipstream_run::{LiveAddress, LiveReport, Manifest, Mode, Overrun, RunSpec, Scheduling};
 use slipstream_schemas::{Role, TOPICS};
-use slipstream_sim::{RunConfig, RunSummary, TickRecord};
+use slipstream_sim::{RunConfig, RunSummary};
 use std::collections::BTreeMap;
 use std::io::{BufRead, Write};
 use std::os::unix::process::ExitStatusExt;
@@ -42,6 +42,8 @@ pub struct LaunchOptions {
     pub record: Option<PathBuf>,
     /// Serve every channel live over the Foxglove WebSocket protocol.
     pub live: Option<LiveOptions>,
+    /// How the processes wait and where they run (passed to each, kept in the manifest).
+    pub scheduling: Scheduling,
 }
 
 /// The live view of a run (`slipstream run --live`).
@@ -299,7 +301,7 @@ fn spawn_live(
 /// Starts the plant, estimator and controller; on a failure, stops those already started.
 fn spawn_services(
     spec: &RunSpec,
-    (mode, overrun): (Mode, Overrun),
+    (mode, overrun, scheduling): (Mode, Overrun, &Scheduling),
     namespace: &str,
     observers: usize,
     binaries: &[PathBuf],
@@ -311,6 +313,7 @@ fn spawn_services(
             .args(["--namespace", namespace, "--mode", mode.name()])
             .args(["--overrun", overrun.name()])
             .args(["--observers", &observers.to_string()])
+            .args(scheduling.to_args())
             .stdin(Stdio::null())
             .spawn()
             .with_context(|| format!("cannot start {}", binary.display()));
@@ -493,10 +496,13 @@ pub fn launch(spec: &RunSpec, options: LaunchOptions) -> Result<StackSummary> {
     let (ready_tx, ready_rx) = mpsc::channel();
     let observer = {
         let (namespace, done, sink) = (namespace.clone(), done.clone(), options.sink);
-        let mode = options.mode;
+        let placement = (
+            options.mode,
+            options.scheduling.cores("observers").map(<[usize]>::to_vec),
+        );
         std::thread::Builder::new()
             .name("observer".into())
-            .spawn(move || observe(namespace, ready_tx, done, sink, mode))?
+            .spawn(move || observe(namespace, ready_tx, done, sink, placement))?
     };
     ready_rx.recv().context("observer thread")??;
 
@@ -505,7 +511,13 @@ pub fn launch(spec: &RunSpec, options: LaunchOptions) -> Result<StackSummary> {
     let observers = 1 + usize::from(options.record.is_some());
     let mut children: Vec<(Role, Child)> = Vec::new();
     if let (Some(out), Some(binary)) = (&options.record, &recorder_binary) {
-        let manifest = Manifest::new(spec, &config, options.mode, start_epoch_ns);
+        let manifest = Manifest::new(
+            spec,
+            &config,
+            options.mode,
+            &options.scheduling,
+            start_epoch_ns,
+        );
         children.push((
             Role::Recorder,
             spawn_recorder(binary, out, &namespace, &manifest)?,
@@ -530,7 +542,7 @@ pub fn launch(spec: &RunSpec, options: LaunchOptions) -> Result<StackSummary> {
     }
     spawn_services(
         spec,
-        (options.mode, options.overrun),
+        (options.mode, options.overrun, &options.scheduling),
         &namespace,
         observers,
         &binaries,

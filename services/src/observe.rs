@@ -306,13 +306,18 @@ fn drop_before<T>(queue: &mut VecDeque<T>, tick: u64, tick_of: impl Fn(&T) -> u6
     }
 }
 
-/// Keeps an observer thread off the loop's core in realtime (the study's knob in lockstep).
-fn place_observer(mode: slipstream_run::Mode) {
+/// Keeps an observer thread off the loop's core in realtime; in lockstep only `--affinity`
+/// places it.
+fn place_observer((mode, cores): (slipstream_run::Mode, Option<Vec<usize>>)) {
     match mode {
         slipstream_run::Mode::Realtime => {
-            ipc::process::place("observers", ipc::process::Placement::Observer)
+            ipc::process::place(ipc::process::Placement::Observer, cores.as_deref())
         }
-        slipstream_run::Mode::Lockstep => ipc::process::pin_from_env("observers"),
+        slipstream_run::Mode::Lockstep => {
+            if let Some(cores) = &cores {
+                ipc::process::pin(cores);
+            }
+        }
     }
 }
 
@@ -323,9 +328,9 @@ pub(crate) fn observe(
     ready: mpsc::Sender<Result<()>>,
     done: Arc<AtomicBool>,
     mut sink: Option<Box<dyn TickSink>>,
-    mode: slipstream_run::Mode,
+    placement: (slipstream_run::Mode, Option<Vec<usize>>),
 ) -> Result<Observed> {
-    place_observer(mode);
+    place_observer(placement);
     let setup = || -> Result<_> {
         let stack = Stack::new(&namespace, "observer")?;
         let channels = stack.subscribe_all()?;

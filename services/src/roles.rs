@@ -5,7 +5,7 @@ use slipstream_controller::{ControllerEvent, SlipController};
 use slipstream_ipc::process::{self, TERMINATED_EXIT_CODE};
 use slipstream_ipc::{self as ipc, Pub, Stack, Waiter, Wake};
 use slipstream_plant::{Plant, PlantStatus};
-use slipstream_run::{Mode, Overrun, RunSpec};
+use slipstream_run::{Mode, Overrun, RunSpec, Scheduling, TickWait};
 use slipstream_schemas::{
     Command, Estimate, Log, LogLevel, Measurement, Role, Timing, Truth, TICK_NS,
 };
@@ -32,6 +32,8 @@ pub struct ServiceArgs {
     /// milliseconds, so no process of the loop spends a system call a tick on them.
     #[arg(long, default_value_t = 1)]
     pub observers: usize,
+    #[command(flatten)]
+    pub scheduling: Scheduling,
 }
 
 impl ServiceArgs {
@@ -44,20 +46,12 @@ impl ServiceArgs {
 /// a hop; in lockstep a whole tick takes less than 100 µs, so a peer spinning that long is
 /// usually still awake when its next input comes. In realtime the three share one core at
 /// SCHED_FIFO (see [`realtime_scheduling`]): a spin would only hold that core from the process
-/// it waits for, so they block at once. `SLIPSTREAM_SPIN_US` overrides both (the scheduling
-/// study's knob).
-fn spin(mode: Mode) -> Duration {
-    // Read once: this is asked every tick.
-    static STUDY: std::sync::OnceLock<Option<u64>> = std::sync::OnceLock::new();
-    let study = STUDY.get_or_init(|| {
-        std::env::var("SLIPSTREAM_SPIN_US")
-            .ok()
-            .and_then(|v| v.parse().ok())
-    });
-    if let Some(us) = *study {
+/// it waits for, so they block at once. `--spin-us` overrides both.
+fn spin(args: &ServiceArgs) -> Duration {
+    if let Some(us) = args.scheduling.spin_us {
         return Duration::from_micros(us);
     }
-    match mode {
+    match args.mode {
         Mode::Lockstep => Duration::from_micros(100),
         Mode::Realtime => Duration::ZERO,
     }
@@ -77,30 +71,18 @@ fn log(logs: &Pub<Log>, tick: u64, level: LogLevel, role: Role, text: std::fmt::
     let _ = logs.send_copy(Log::format(tick, tick * TICK_NS, level, role, text));
 }
 
-/// SCHED_FIFO priorities along the chain: each process a step above the one that wakes it,
-/// so that on their shared core it runs the moment it is woken (the plant is woken by its
-/// clock).
-fn fifo_priority(role: &str) -> i32 {
-    let study = std::env::var("SLIPSTREAM_FIFO").ok().and_then(|spec| {
-        spec.split(',')
-            .find_map(|e| e.strip_prefix(&format!("{role}="))?.parse().ok())
-    });
-    study.unwrap_or(match role {
-        "plant" => 50,
-        "estimator" => 51,
-        _ => 52,
-    })
-}
-
 /// In realtime mode: SCHED_FIFO and locked memory where the machine allows them, and the three
 /// processes on one core (the observers on the others). Says on stderr when the machine
 /// refuses, and runs on without (and unpinned: at ordinary priority one shared core would
 /// queue each wake-up behind the waker).
-fn realtime_scheduling(role: &str) {
+/// SCHED_FIFO priorities go along the chain (`Scheduling::fifo_priority`): each process a step
+/// above the one that wakes it, so that on their shared core it runs the moment it is woken (the
+/// plant is woken by its clock).
+fn realtime_scheduling(role: &str, scheduling: &Scheduling) {
     // At SCHED_FIFO a yield only lets processes of the same priority in; spin plainly.
     ipc::yield_while_spinning(false);
-    match ipc::process::realtime_scheduling(fifo_priority(role)) {
-        Ok(()) => ipc::process::place(role, ipc::process::Placement::Loop),
+    match ipc::process::realtime_scheduling(scheduling.fifo_priority(role)) {
+        Ok(()) => ipc::process::place(ipc::process::Placement::Loop, scheduling.cores(role)),
         Err(refused) => eprintln!(
             "slipstream-{role}: running without {} ({}); expect more deadline misses",
             refused.what, refused.error
@@ -195,7 +177,7 @@ impl PlantPorts {
         k: u64,
         wake_me: &Waiter<'_>,
         stack: &Stack,
-        mode: Mode,
+        (mode, spin): (Mode, Duration),
         deadline: Instant,
     ) -> Result<Option<Command>> {
         loop {
@@ -212,8 +194,7 @@ impl PlantPorts {
                 wake_me.wait(Duration::ZERO, deadline - now)?;
             } else {
                 let command_waiting = || self.commands.has_samples().unwrap_or(true);
-                if !wake_me.wait_for(spin(mode), IDLE, command_waiting)?
-                    && stack.termination_requested()
+                if !wake_me.wait_for(spin, IDLE, command_waiting)? && stack.termination_requested()
                 {
                     return Err(Terminated.into());
                 }
@@ -257,10 +238,10 @@ pub fn plant(args: &ServiceArgs) -> Result<()> {
 
     let realtime = args.mode == Mode::Realtime;
     if realtime {
-        realtime_scheduling("plant");
+        realtime_scheduling("plant", &args.scheduling);
     }
     let mut run_delay = process::RunDelay::of_this_thread();
-    let mut clock = TickClock::new(Instant::now());
+    let mut clock = TickClock::new(Instant::now(), args.scheduling.tick_wait);
     let mut torque_nm = 0.0;
     let mut misses = 0u64;
     // The overrun this tick follows: how late it started, and the ticks skipped before it.
@@ -273,7 +254,13 @@ pub fn plant(args: &ServiceArgs) -> Result<()> {
         // priority, the same core) would otherwise run before the clock starts.
         let sent = Instant::now();
         ports.publish_tick(&tick, realtime)?;
-        let command = ports.await_command(k, &wake_me, &stack, args.mode, tick_start + DEADLINE)?;
+        let command = ports.await_command(
+            k,
+            &wake_me,
+            &stack,
+            (args.mode, spin(args)),
+            tick_start + DEADLINE,
+        )?;
         let latency = sent.elapsed();
         match command {
             Some(c) => torque_nm = c.torque_nm,
@@ -363,13 +350,13 @@ struct TickClock {
     anchor: Instant,
     anchor_tick: u64,
     overruns: u64,
-    /// Sleep on a timerfd instead of `nanosleep` (`SLIPSTREAM_TICK_WAIT=timerfd`).
+    /// Sleep on a timerfd instead of `nanosleep` (`--tick-wait timerfd`).
     timer: Option<process::TickTimer>,
 }
 
 impl TickClock {
-    fn new(start: Instant) -> Self {
-        let timer = (std::env::var("SLIPSTREAM_TICK_WAIT").as_deref() == Ok("timerfd"))
+    fn new(start: Instant, wait: TickWait) -> Self {
+        let timer = (wait == TickWait::Timerfd)
             .then(process::TickTimer::new)
             .flatten();
         Self {
@@ -427,7 +414,7 @@ pub fn estimator(args: &ServiceArgs) -> Result<()> {
     let wake_controller = stack.notifier(Wake::Controller)?;
     let realtime = args.mode == Mode::Realtime;
     if realtime {
-        realtime_scheduling("estimator");
+        realtime_scheduling("estimator", &args.scheduling);
     }
     let mut run_delay = process::RunDelay::of_this_thread();
     let mut truth = VecDeque::<Truth>::new();
@@ -461,7 +448,7 @@ pub fn estimator(args: &ServiceArgs) -> Result<()> {
             wake_controller.notify().context("waking the controller")?;
         }
         let measurement_waiting = || measurements.has_samples().unwrap_or(true);
-        let woke = wake_me.wait_for(spin(args.mode), IDLE, measurement_waiting)?;
+        let woke = wake_me.wait_for(spin(args), IDLE, measurement_waiting)?;
         // In lockstep a wake-up comes every tick: look at the flag now and then regardless.
         loops = loops.wrapping_add(1);
         if (!woke || loops % 64 == 0) && stack.termination_requested() {
@@ -537,7 +524,7 @@ pub fn controller(args: &ServiceArgs) -> Result<()> {
     let realtime = args.mode == Mode::Realtime;
     let mut loops: u32 = 0;
     if realtime {
-        realtime_scheduling("controller");
+        realtime_scheduling("controller", &args.scheduling);
     }
     let mut run_delay = process::RunDelay::of_this_thread();
     let mut latest: Option<Estimate> = None;
@@ -590,7 +577,7 @@ pub fn controller(args: &ServiceArgs) -> Result<()> {
             if wait_until.is_some() {
                 Duration::ZERO
             } else {
-                spin(args.mode)
+                spin(args)
             },
             timeout,
             estimate_waiting,
@@ -614,8 +601,10 @@ pub fn main(role: Role) -> std::process::ExitCode {
     ipc::quiet();
     let args = ServiceArgs::parse();
     if args.mode == Mode::Lockstep {
-        // The study's knob only: a lockstep run is left to the scheduler (BENCHMARKS.md).
-        ipc::process::pin_from_env(role.name());
+        // Only where `--affinity` says: a lockstep run is left to the scheduler (BENCHMARKS.md).
+        if let Some(cores) = args.scheduling.cores(role.name()) {
+            ipc::process::pin(cores);
+        }
     }
     let result = match role {
         Role::Plant => plant(&args),

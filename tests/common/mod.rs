@@ -173,14 +173,54 @@ pub fn wait_for_ticks(path: &Path, ticks: usize) {
     }
 }
 
+/// Waits for `child` up to `limit`, reading its stdout and stderr all the while (a child that
+/// writes more than a pipe holds would otherwise block on the full pipe and never end).
 pub fn wait_with_timeout(mut child: Child, limit: Duration) -> (Output, Duration) {
-    let start = Instant::now();
-    while child.try_wait().unwrap().is_none() {
-        assert!(
-            start.elapsed() < limit,
-            "launcher still running after {limit:?}"
-        );
-        std::thread::sleep(Duration::from_millis(5));
+    use std::io::Read;
+    fn drain(pipe: Option<impl Read + Send + 'static>) -> std::thread::JoinHandle<Vec<u8>> {
+        std::thread::spawn(move || {
+            let mut bytes = Vec::new();
+            if let Some(mut pipe) = pipe {
+                let _ = pipe.read_to_end(&mut bytes);
+            }
+            bytes
+        })
     }
-    (child.wait_with_output().unwrap(), start.elapsed())
+    let (stdout, stderr) = (drain(child.stdout.take()), drain(child.stderr.take()));
+    let start = Instant::now();
+    let status = loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            break status;
+        }
+        if start.elapsed() >= limit {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("launcher still running after {limit:?}");
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    };
+    let output = Output {
+        status,
+        stdout: stdout.join().unwrap(),
+        stderr: stderr.join().unwrap(),
+    };
+    (output, start.elapsed())
+}
+
+/// Sends the signal `kill` calls `name` (`-9`, `-STOP`, `-INT`, …) to `pid`; a process that is
+/// already gone is not an error.
+pub fn signal(pid: impl std::fmt::Display, name: &str) {
+    std::process::Command::new("kill")
+        .args([name, &pid.to_string()])
+        .stderr(std::process::Stdio::null())
+        .status()
+        .unwrap();
+}
+
+/// Stops `pid` (SIGSTOP) for `how_long`, then lets it go on (SIGCONT).
+pub fn pause(pid: impl std::fmt::Display, how_long: Duration) {
+    let pid = pid.to_string();
+    signal(&pid, "-STOP");
+    std::thread::sleep(how_long);
+    signal(&pid, "-CONT");
 }

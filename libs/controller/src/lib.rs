@@ -9,7 +9,7 @@ use slipstream_vehicle::{MeasurementGuard, Vehicle};
 const TICK_S: f64 = 1e-3;
 
 /// Gains and actuator of the PI slip controller.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(serde::Serialize, Debug, Clone, Copy, PartialEq)]
 pub struct ControllerProfile {
     pub name: &'static str,
     /// Proportional gain K_P on the slip error.
@@ -70,7 +70,7 @@ impl ControllerProfile {
 }
 
 /// Everything that defines a controller.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(serde::Serialize, Debug, Clone, Copy, PartialEq)]
 pub struct ControllerConfig {
     pub profile: ControllerProfile,
     pub mode: LoopMode,

@@ -9,7 +9,7 @@ use slipstream_schemas::VariantCode;
 use slipstream_vehicle::Vehicle;
 
 /// Everything that defines an estimator: the variant and its settings.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(serde::Serialize, Debug, Clone, PartialEq)]
 pub struct EstimatorConfig {
     pub variant: VariantCode,
     pub inverse_model: InverseModelConfig,
@@ -25,8 +25,9 @@ pub struct EstimatorConfig {
 /// Why an estimator could not be built.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum BuildError {
-    #[error("estimator variant `{0}` is not available in this build; available: {list}", list = EstimatorConfig::available_names().join(", "))]
-    Unavailable(VariantCode),
+    /// A network was asked of a variant that has none.
+    #[error("estimator variant `{0}` has no network to load; the learned variants are mlp-s, mlp-d, kal and mlp-cl")]
+    NoNetwork(VariantCode),
     #[error("fixed set point {0} must be a slip in (0, 1)")]
     FixedSlip(f64),
     #[error("output filter time constant {0} s must be finite and positive")]
@@ -94,7 +95,7 @@ impl EstimatorConfig {
 
     /// The learned variant of this configuration (`mlp-s`, `mlp-d` or `kal`) with its model.
     pub(crate) fn learned(&self) -> Result<Learned, BuildError> {
-        let kind = NetworkKind::of(self.variant).ok_or(BuildError::Unavailable(self.variant))?;
+        let kind = NetworkKind::of(self.variant).ok_or(BuildError::NoNetwork(self.variant))?;
         let net = learned::load(kind, &self.learned.models)?;
         Ok(Learned::new(self.variant, net, self.learned.clone())?)
     }

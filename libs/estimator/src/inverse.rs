@@ -6,7 +6,7 @@ use slipstream_schemas::TICK_S;
 use slipstream_vehicle::{MeasurementFault, MeasurementGuard, Vehicle};
 
 /// Settings of the inverse model.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(serde::Serialize, Debug, Clone, Copy, PartialEq)]
 pub struct InverseModelConfig {
     /// Time constant τ of the differentiator s / (τ s + 1)² [s].
     pub differentiator_tau_s: f64,

@@ -215,9 +215,9 @@ impl Plant {
         self.integrate_tick(torque_nm, 1)
     }
 
-    /// [`Plant::advance`] with `factor` times the usual sub-steps, for convergence checks.
-    #[doc(hidden)]
-    pub fn advance_with_substeps(&mut self, torque_nm: f64, factor: u32) -> PlantStatus {
+    /// [`Plant::advance`] with `factor` times the usual sub-steps, for the convergence tests.
+    #[cfg(test)]
+    fn advance_with_substeps(&mut self, torque_nm: f64, factor: u32) -> PlantStatus {
         self.integrate_tick(torque_nm, factor.max(1))
     }
 

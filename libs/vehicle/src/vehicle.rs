@@ -3,7 +3,7 @@
 use crate::GRAVITY_MPS2;
 
 /// Mass, wheel inertia and radius of the braked quarter of the aircraft.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(serde::Serialize, Debug, Clone, Copy, PartialEq)]
 pub struct Vehicle {
     /// Mass M carried by the wheel [kg].
     pub mass_kg: f64,

@@ -266,16 +266,57 @@ fn range(
     Ok([lo, hi])
 }
 
+/// Bounds of a range that only has to be positive (and not absurdly large).
+const POSITIVE: (f64, f64) = (1e-6, 1e6);
+
+/// Checks a `[draw]` table. The checks keep one order (counts, boundaries, weights, surfaces,
+/// vehicles, then the ranges field by field): in a spec with several mistakes, the one reported
+/// stays the same.
 fn random_draw(src: &Source<'_>, raw: &RawDraw) -> Result<RandomDraw, ScenarioError> {
-    let [lo, hi] = *raw.segments.get_ref();
+    let segments = segment_counts(src, &raw.segments)?;
+    let (by_time, by_position) = boundaries(src, &raw.boundaries)?;
+    let weights = surface_weights(src, &raw.weights)?;
+    let named = named_surfaces(src, raw.named.as_deref())?;
+    check_vehicles(src, &raw.vehicles)?;
+    Ok(RandomDraw {
+        segments,
+        by_time,
+        by_position,
+        segment_s: range(src, &raw.segment_s, "segment_s", POSITIVE)?,
+        segment_m: range(src, &raw.segment_m, "segment_m", POSITIVE)?,
+        weights,
+        named,
+        burckhardt: burckhardt_ranges(src, &raw.burckhardt)?,
+        pacejka: pacejka_ranges(src, &raw.pacejka)?,
+        initial_speed_mps: range(
+            src,
+            &raw.initial_speed_mps,
+            "initial_speed_mps",
+            (1.0, 200.0),
+        )?,
+        noise_scale: range(src, &raw.noise_scale, "noise_scale", (0.0, 100.0))?,
+        vehicles: raw.vehicles.iter().map(|v| v.get_ref().clone()).collect(),
+        stop_speed_mps: raw.stop_speed_mps,
+        time_limit_s: raw.time_limit_s,
+    })
+}
+
+/// The `[low, high]` number of segments, within 1–4.
+fn segment_counts(src: &Source<'_>, raw: &Spanned<[u32; 2]>) -> Result<[u32; 2], ScenarioError> {
+    let [lo, hi] = *raw.get_ref();
     if !(1 <= lo && lo <= hi && hi <= 4) {
         return Err(src.at(
-            &raw.segments,
+            raw,
             format!("segments must be [low, high] within 1–4, got [{lo}, {hi}]"),
         ));
     }
+    Ok([lo, hi])
+}
+
+/// Whether boundaries may be by time and by position; at least one of them.
+fn boundaries(src: &Source<'_>, raw: &[Spanned<String>]) -> Result<(bool, bool), ScenarioError> {
     let (mut by_time, mut by_position) = (false, false);
-    for b in &raw.boundaries {
+    for b in raw {
         match b.get_ref().as_str() {
             "time" => by_time = true,
             "position" => by_position = true,
@@ -290,7 +331,11 @@ fn random_draw(src: &Source<'_>, raw: &RawDraw) -> Result<RandomDraw, ScenarioEr
     if !(by_time || by_position) {
         return Err(src.error(0..0, Some("draw.boundaries"), "name time, position or both"));
     }
-    let w = &raw.weights;
+    Ok((by_time, by_position))
+}
+
+/// The weights of a named surface, a Burckhardt curve and a Pacejka curve: ≥ 0, not all 0.
+fn surface_weights(src: &Source<'_>, w: &RawWeights) -> Result<[f64; 3], ScenarioError> {
     let weights = [w.named, w.burckhardt, w.pacejka];
     if weights.iter().any(|w| !(w.is_finite() && *w >= 0.0)) || weights.iter().sum::<f64>() <= 0.0 {
         return Err(src.error(
@@ -299,12 +344,20 @@ fn random_draw(src: &Source<'_>, raw: &RawDraw) -> Result<RandomDraw, ScenarioEr
             format!("weights must be ≥ 0 and not all 0, got {weights:?}"),
         ));
     }
-    let named = match &raw.named {
-        None => SurfaceCode::ALL
+    Ok(weights)
+}
+
+/// The named surfaces a segment may take (all but `custom` by default).
+fn named_surfaces(
+    src: &Source<'_>,
+    raw: Option<&[Spanned<String>]>,
+) -> Result<Vec<SurfaceCode>, ScenarioError> {
+    match raw {
+        None => Ok(SurfaceCode::ALL
             .iter()
             .copied()
             .filter(|c| *c != SurfaceCode::Custom)
-            .collect(),
+            .collect()),
         Some(names) => names
             .iter()
             .map(|n| {
@@ -313,14 +366,13 @@ fn random_draw(src: &Source<'_>, raw: &RawDraw) -> Result<RandomDraw, ScenarioEr
                     .filter(|c| *c != SurfaceCode::Custom)
                     .ok_or_else(|| src.at(n, format!("unknown surface `{}`", n.get_ref())))
             })
-            .collect::<Result<_, _>>()?,
-    };
-    let b = raw.burckhardt.get_ref();
-    let p = raw.pacejka.get_ref();
-    let positive = (1e-6, 1e6);
-    let spanned = |v: [f64; 2], at: &Spanned<RawBurckhardt>| Spanned::new(at.span(), v);
-    let spanned_p = |v: [f64; 2]| Spanned::new(raw.pacejka.span(), v);
-    for vehicle in &raw.vehicles {
+            .collect(),
+    }
+}
+
+/// Refuses a vehicle the simulator does not know.
+fn check_vehicles(src: &Source<'_>, vehicles: &[Spanned<String>]) -> Result<(), ScenarioError> {
+    for vehicle in vehicles {
         if !["reference", "paper-text"].contains(&vehicle.get_ref().as_str()) {
             return Err(src.at(
                 vehicle,
@@ -331,51 +383,37 @@ fn random_draw(src: &Source<'_>, raw: &RawDraw) -> Result<RandomDraw, ScenarioEr
             ));
         }
     }
-    Ok(RandomDraw {
-        segments: [lo, hi],
-        by_time,
-        by_position,
-        segment_s: range(src, &raw.segment_s, "segment_s", positive)?,
-        segment_m: range(src, &raw.segment_m, "segment_m", positive)?,
-        weights,
-        named,
-        burckhardt: [
-            range(
-                src,
-                &spanned(b.c1, &raw.burckhardt),
-                "burckhardt.c1",
-                (0.0, 10.0),
-            )?,
-            range(
-                src,
-                &spanned(b.c2, &raw.burckhardt),
-                "burckhardt.c2",
-                positive,
-            )?,
-            range(
-                src,
-                &spanned(b.c3, &raw.burckhardt),
-                "burckhardt.c3",
-                (0.0, 10.0),
-            )?,
-        ],
-        pacejka: [
-            range(src, &spanned_p(p.b), "pacejka.b", positive)?,
-            range(src, &spanned_p(p.c), "pacejka.c", positive)?,
-            range(src, &spanned_p(p.d), "pacejka.d", positive)?,
-            range(src, &spanned_p(p.e), "pacejka.e", (-10.0, 1.0))?,
-        ],
-        initial_speed_mps: range(
-            src,
-            &raw.initial_speed_mps,
-            "initial_speed_mps",
-            (1.0, 200.0),
-        )?,
-        noise_scale: range(src, &raw.noise_scale, "noise_scale", (0.0, 100.0))?,
-        vehicles: raw.vehicles.iter().map(|v| v.get_ref().clone()).collect(),
-        stop_speed_mps: raw.stop_speed_mps,
-        time_limit_s: raw.time_limit_s,
-    })
+    Ok(())
+}
+
+/// The ranges of c1, c2, c3; an error points at the whole `burckhardt` table (its fields
+/// carry no spans of their own).
+fn burckhardt_ranges(
+    src: &Source<'_>,
+    raw: &Spanned<RawBurckhardt>,
+) -> Result<[[f64; 2]; 3], ScenarioError> {
+    let b = raw.get_ref();
+    let spanned = |v: [f64; 2]| Spanned::new(raw.span(), v);
+    Ok([
+        range(src, &spanned(b.c1), "burckhardt.c1", (0.0, 10.0))?,
+        range(src, &spanned(b.c2), "burckhardt.c2", POSITIVE)?,
+        range(src, &spanned(b.c3), "burckhardt.c3", (0.0, 10.0))?,
+    ])
+}
+
+/// The ranges of B, C, D, E; an error points at the whole `pacejka` table.
+fn pacejka_ranges(
+    src: &Source<'_>,
+    raw: &Spanned<RawPacejka>,
+) -> Result<[[f64; 2]; 4], ScenarioError> {
+    let p = raw.get_ref();
+    let spanned = |v: [f64; 2]| Spanned::new(raw.span(), v);
+    Ok([
+        range(src, &spanned(p.b), "pacejka.b", POSITIVE)?,
+        range(src, &spanned(p.c), "pacejka.c", POSITIVE)?,
+        range(src, &spanned(p.d), "pacejka.d", POSITIVE)?,
+        range(src, &spanned(p.e), "pacejka.e", (-10.0, 1.0))?,
+    ])
 }
 
 #[cfg(test)]

@@ -192,6 +192,57 @@ pub fn train_on(
     config: &TrainConfig,
     mut progress: impl FnMut(&EpochReport),
 ) -> Result<Trained, TrainError> {
+    check(train, validation, config)?;
+    let device = Device::Cpu;
+    let start = Instant::now();
+    let mut rng = StdRng::seed_from_u64(config.seed);
+    let net = Net::new(&mut rng, &device)?;
+    let params = ParamsAdamW {
+        lr: config.learning_rate,
+        beta1: 0.9,
+        beta2: 0.999,
+        eps: 1e-8,
+        weight_decay: 0.0,
+    };
+    let mut optimiser = AdamW::new(net.vars.clone(), params)?;
+
+    let mut batches = Batches::new(train, config.batch_size);
+    let mut best = (f64::INFINITY, 0, net.snapshot()?);
+    for epoch in 1..=config.epochs {
+        let loss = train_epoch(
+            &net,
+            &mut optimiser,
+            &mut rng,
+            &mut batches,
+            config,
+            &device,
+        )?;
+        let validation_rmse = rmse(&net, validation, &device)?;
+        if validation_rmse < best.0 {
+            best = (validation_rmse, epoch, net.snapshot()?);
+        }
+        progress(&EpochReport {
+            epoch,
+            epochs: config.epochs,
+            loss,
+            validation_rmse,
+            elapsed_s: start.elapsed().as_secs_f64(),
+        });
+    }
+
+    let (best_validation_rmse, best_epoch, weights) = best;
+    let safetensors = safetensors_file(&weights, config.dropout)?;
+    Ok(Trained {
+        safetensors,
+        best_epoch,
+        best_validation_rmse,
+        seconds: start.elapsed().as_secs_f64(),
+    })
+}
+
+/// Refuses a run that could not learn anything: no windows, no epoch or an empty batch, or a
+/// dropout that is not a probability below 1.
+fn check(train: &Windows, validation: &Windows, config: &TrainConfig) -> Result<(), TrainError> {
     if train.is_empty() || validation.is_empty() {
         return Err(TrainError::Config(format!(
             "no windows to learn from ({} for training, {} for validation)",
@@ -211,79 +262,109 @@ pub fn train_on(
             config.dropout
         )));
     }
-    let device = Device::Cpu;
-    let start = Instant::now();
-    let mut rng = StdRng::seed_from_u64(config.seed);
-    let net = Net::new(&mut rng, &device)?;
-    let params = ParamsAdamW {
-        lr: config.learning_rate,
-        beta1: 0.9,
-        beta2: 0.999,
-        eps: 1e-8,
-        weight_decay: 0.0,
-    };
-    let mut optimiser = AdamW::new(net.vars.clone(), params)?;
+    Ok(())
+}
 
-    let mut order: Vec<usize> = (0..train.len()).collect();
-    let mut batch_x = Vec::with_capacity(config.batch_size * INPUT);
-    let mut batch_t = Vec::with_capacity(config.batch_size);
-    let mut best = (f64::INFINITY, 0, net.snapshot()?);
-    for epoch in 1..=config.epochs {
-        for i in (1..order.len()).rev() {
-            order.swap(i, rng.random_range(0..=i));
+/// The training windows in the current epoch's order, and the buffers a batch is gathered
+/// into, kept from one batch to the next.
+struct Batches<'a> {
+    train: &'a Windows,
+    order: Vec<usize>,
+    x: Vec<f32>,
+    t: Vec<f32>,
+}
+
+impl<'a> Batches<'a> {
+    fn new(train: &'a Windows, batch_size: usize) -> Self {
+        Self {
+            train,
+            order: (0..train.len()).collect(),
+            x: Vec::with_capacity(batch_size * INPUT),
+            t: Vec::with_capacity(batch_size),
         }
-        let (mut loss_sum, mut batches) = (0.0, 0usize);
-        for chunk in order.chunks(config.batch_size) {
-            batch_x.clear();
-            batch_t.clear();
-            for &i in chunk {
-                batch_x.extend_from_slice(train.input(i));
-                batch_t.push(train.targets[i]);
-            }
-            let x = Tensor::from_slice(&batch_x, (chunk.len(), INPUT), &device)?;
-            let t = Tensor::from_slice(&batch_t, (chunk.len(), 1), &device)?;
-            let masks = if config.dropout > 0.0 {
-                Some((
-                    mask(&mut rng, chunk.len(), config.dropout, &device)?,
-                    mask(&mut rng, chunk.len(), config.dropout, &device)?,
-                ))
-            } else {
-                None
-            };
-            let y = net.forward(&x, masks.as_ref().map(|(a, b)| (a, b)))?;
-            let mse = y.sub(&t)?.sqr()?.mean_all()?;
-            // Adam's L2 weight decay: the gradient of ½ λ ‖θ‖² is λ θ.
-            let mut l2 = Tensor::zeros((), DType::F32, &device)?;
-            for v in &net.vars {
-                l2 = (l2 + v.sqr()?.sum_all()?)?;
-            }
-            let loss = (&mse + (l2 * (0.5 * config.weight_decay))?)?;
-            optimiser.backward_step(&loss)?;
-            net.flush_subnormals()?;
-            loss_sum += f64::from(mse.to_scalar::<f32>()?);
-            batches += 1;
-        }
-        let validation_rmse = rmse(&net, validation, &device)?;
-        if validation_rmse < best.0 {
-            best = (validation_rmse, epoch, net.snapshot()?);
-        }
-        progress(&EpochReport {
-            epoch,
-            epochs: config.epochs,
-            loss: loss_sum / batches as f64,
-            validation_rmse,
-            elapsed_s: start.elapsed().as_secs_f64(),
-        });
     }
+}
 
-    let (best_validation_rmse, best_epoch, weights) = best;
+/// One pass over the training windows in a new random order; returns the mean MSE of its
+/// batches.
+fn train_epoch(
+    net: &Net,
+    optimiser: &mut AdamW,
+    rng: &mut StdRng,
+    batches: &mut Batches<'_>,
+    config: &TrainConfig,
+    device: &Device,
+) -> Result<f64, TrainError> {
+    let Batches {
+        train,
+        order,
+        x: batch_x,
+        t: batch_t,
+    } = batches;
+    // Fisher–Yates from the one generator: the order is part of what the seed fixes.
+    for i in (1..order.len()).rev() {
+        order.swap(i, rng.random_range(0..=i));
+    }
+    let (mut loss_sum, mut count) = (0.0, 0usize);
+    for chunk in order.chunks(config.batch_size) {
+        batch_x.clear();
+        batch_t.clear();
+        for &i in chunk {
+            batch_x.extend_from_slice(train.input(i));
+            batch_t.push(train.targets[i]);
+        }
+        let x = Tensor::from_slice(batch_x, (chunk.len(), INPUT), device)?;
+        let t = Tensor::from_slice(batch_t, (chunk.len(), 1), device)?;
+        loss_sum += step(net, optimiser, rng, config, &x, &t)?;
+        count += 1;
+    }
+    Ok(loss_sum / count as f64)
+}
+
+/// One Adam step on the batch `x` (rows × [`INPUT`]) with targets `t`; returns the batch's MSE
+/// (the loss without its decay term).
+fn step(
+    net: &Net,
+    optimiser: &mut AdamW,
+    rng: &mut StdRng,
+    config: &TrainConfig,
+    x: &Tensor,
+    t: &Tensor,
+) -> Result<f64, TrainError> {
+    let (rows, device) = (x.dim(0)?, x.device());
+    let masks = if config.dropout > 0.0 {
+        Some((
+            mask(rng, rows, config.dropout, device)?,
+            mask(rng, rows, config.dropout, device)?,
+        ))
+    } else {
+        None
+    };
+    let y = net.forward(x, masks.as_ref().map(|(a, b)| (a, b)))?;
+    let mse = y.sub(t)?.sqr()?.mean_all()?;
+    // Adam's L2 weight decay: the gradient of ½ λ ‖θ‖² is λ θ.
+    let mut l2 = Tensor::zeros((), DType::F32, device)?;
+    for v in &net.vars {
+        l2 = (l2 + v.sqr()?.sum_all()?)?;
+    }
+    let loss = (&mse + (l2 * (0.5 * config.weight_decay))?)?;
+    optimiser.backward_step(&loss)?;
+    net.flush_subnormals()?;
+    Ok(f64::from(mse.to_scalar::<f32>()?))
+}
+
+/// The safetensors file of `weights` (in [`NAMES`] order, as [`Net::snapshot`] gives them).
+fn safetensors_file(
+    weights: &[(Vec<usize>, Vec<f32>)],
+    dropout: f64,
+) -> Result<Vec<u8>, TrainError> {
     let bytes: Vec<Vec<u8>> = weights
         .iter()
         .map(|(_, w)| w.iter().flat_map(|x| x.to_le_bytes()).collect())
         .collect();
     let views = NAMES
         .iter()
-        .zip(&weights)
+        .zip(weights)
         .zip(&bytes)
         .map(|((name, (shape, _)), data)| {
             Ok((
@@ -294,15 +375,8 @@ pub fn train_on(
         .collect::<Result<Vec<_>, safetensors::SafeTensorError>>()?;
     // One key only: safetensors writes metadata from a HashMap, whose order would make the
     // file differ between identical runs. The rest of the story is in card.json.
-    let metadata: HashMap<String, String> =
-        [("dropout".to_owned(), config.dropout.to_string())].into();
-    let safetensors = safetensors::serialize(views, Some(metadata))?;
-    Ok(Trained {
-        safetensors,
-        best_epoch,
-        best_validation_rmse,
-        seconds: start.elapsed().as_secs_f64(),
-    })
+    let metadata: HashMap<String, String> = [("dropout".to_owned(), dropout.to_string())].into();
+    Ok(safetensors::serialize(views, Some(metadata))?)
 }
 
 /// The training framework's own deterministic forward pass over a safetensors file (read by

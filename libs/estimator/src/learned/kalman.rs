@@ -1,7 +1,7 @@
 //! Kalman filter on the optimal slip (paper eq. 17–20), measurement variance from MC dropout.
 
 /// The optimal slip's motion model.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(serde::Serialize, Debug, Clone, Copy, PartialEq, Eq)]
 pub enum KalmanModel {
     /// λ*(k) = λ*(k−1) + η (eq. 17): piecewise constant.
     RandomWalk,
@@ -10,7 +10,7 @@ pub enum KalmanModel {
 }
 
 /// Settings of the Kalman filter (the paper's values by default).
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(serde::Serialize, Debug, Clone, Copy, PartialEq)]
 pub struct KalmanConfig {
     pub model: KalmanModel,
     /// State noise variance Q (paper (1e-5)³; the authors' code (5e-6)³).

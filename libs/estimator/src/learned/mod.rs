@@ -25,7 +25,7 @@ use crate::variants::{EstimatorInput, OptimalSlipEstimator, RawEstimate};
 use slipstream_schemas::VariantCode;
 
 /// How the window is laid out for the network.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(serde::Serialize, Debug, Clone, Copy, PartialEq, Eq)]
 pub enum WindowOrder {
     /// Newest first, as the authors feed it.
     Time,
@@ -35,7 +35,7 @@ pub enum WindowOrder {
 }
 
 /// Settings of the learned variants.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(serde::Serialize, Debug, Clone, PartialEq)]
 pub struct LearnedConfig {
     /// Pairs in the network's window.
     pub taps: usize,

@@ -55,7 +55,7 @@ impl NetworkKind {
 }
 
 /// Where the weights come from.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(serde::Serialize, Debug, Clone, PartialEq, Eq)]
 pub enum ModelSource {
     /// The models shipped in `models/`, built into the binary.
     Shipped,

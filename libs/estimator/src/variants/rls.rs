@@ -13,7 +13,7 @@ type Matrix5 = SMatrix<f64, 5, 5>;
 const RATES: [f64; 3] = [4.99, 18.43, 65.62];
 
 /// Settings of the RLS estimator (authors' values by default).
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(serde::Serialize, Debug, Clone, Copy, PartialEq)]
 pub struct RlsConfig {
     /// Forgetting factor.
     pub forgetting: f64,
@@ -37,7 +37,7 @@ pub struct RlsConfig {
 /// Restarting P at P0 (θ kept) lets the next pairs reshape the fit as if it were new. The
 /// defaults were chosen on the suite (`sim`, all 17 scenarios; BENCHMARKS.md): 0.02 is about
 /// seven times μ̂'s noise, and 10 ticks let a lone outlier pass.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(serde::Serialize, Debug, Clone, Copy, PartialEq)]
 pub struct ChangeDetection {
     pub innovation: f64,
     pub ticks: u32,
