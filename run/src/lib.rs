@@ -10,4 +10,4 @@ pub mod spec;
 pub use live::{LiveAddress, LiveReport, DEFAULT_LIVE_ADDRESS, DEFAULT_LIVE_RATE_HZ};
 pub use manifest::{sha256_hex, Manifest, ManifestError, MANIFEST_VERSION};
 pub use scheduling::{Affinity, Priorities, Scheduling, TickWait};
-pub use spec::{ControllerArg, Mode, Overrun, RunSpec, DEFAULT_ESTIMATOR};
+pub use spec::{ControllerArg, Mode, Overrun, RunSpec, Switch, DEFAULT_ESTIMATOR};

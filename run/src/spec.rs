@@ -110,6 +110,32 @@ pub struct RunSpec {
     /// Feed the learned variants their window sorted by slip, highest first.
     #[arg(long)]
     pub sort_window: bool,
+    /// The controller's anti-lock guard: off gives the paper's plain PI, which lets the wheel
+    /// lock when the runway loses grip.
+    #[arg(long, value_enum, default_value_t = Switch::On)]
+    pub anti_lock: Switch,
+    /// Back the set point off the estimate by K standard deviations (λ̂* − K·σ, never below
+    /// half of λ̂*; variants without σ are tracked as they are).
+    #[arg(long, value_name = "K", default_value_t = RunConfig::DEFAULT_CAUTION_K)]
+    pub caution: f64,
+}
+
+/// On or off, on the command line.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Switch {
+    #[default]
+    On,
+    Off,
+}
+
+impl Switch {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::On => "on",
+            Self::Off => "off",
+        }
+    }
 }
 
 impl std::fmt::Display for ControllerArg {
@@ -129,6 +155,8 @@ impl RunSpec {
             controller: ControllerArg::default(),
             models: None,
             sort_window: false,
+            anti_lock: Switch::On,
+            caution: RunConfig::DEFAULT_CAUTION_K,
         }
     }
 
@@ -139,6 +167,8 @@ impl RunSpec {
         config.controller_profile = self.controller.0;
         config.loop_mode = self.loop_mode;
         config.seed = self.seed;
+        config.anti_lock = self.anti_lock == Switch::On;
+        config.caution_k = self.caution;
         Ok(config)
     }
 
@@ -190,6 +220,12 @@ impl RunSpec {
         }
         if self.sort_window {
             args.push("--sort-window".to_owned());
+        }
+        if self.anti_lock != Switch::On {
+            args.extend(["--anti-lock".to_owned(), self.anti_lock.name().to_owned()]);
+        }
+        if self.caution != RunConfig::DEFAULT_CAUTION_K {
+            args.extend(["--caution".to_owned(), self.caution.to_string()]);
         }
         args
     }

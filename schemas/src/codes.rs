@@ -131,6 +131,9 @@ code_enum! {
         RlsCd = 7, "rls-cd",
         /// MLP trained on the windows closed-loop runs feed it (on-policy, DAgger).
         MlpCl = 8, "mlp-cl",
+        /// `gt` that also asks for a release at the exact tick the runway loses grip: the
+        /// shortest lock the actuator allows, the anti-lock guard's judge.
+        Oracle = 9, "oracle",
     }
 }
 
@@ -188,7 +191,7 @@ mod tests {
         let err = VariantCode::from_name("lstm").unwrap_err();
         assert_eq!(
             err.to_string(),
-            "unknown estimator variant `lstm`; valid: gt, fixed, rls, mlp-s, mlp-d, kal, rls-cd, mlp-cl"
+            "unknown estimator variant `lstm`; valid: gt, fixed, rls, mlp-s, mlp-d, kal, rls-cd, mlp-cl, oracle"
         );
         assert!(SurfaceCode::from_code(99).is_err());
     }

@@ -69,6 +69,12 @@ sample! {
         pub variant: u32 as "uint32",
         /// 1 when `optimal_slip` may be used as set point, else 0.
         pub valid: u32 as "uint32",
+        /// 1 when the estimator asks the controller to release the brake now (the `oracle`
+        /// reference, at the instant the runway loses grip), else 0.
+        pub release: u32 as "uint32",
+        /// 1 when the variant's λ̂* was past the plausible range, no runway's, and bounded to
+        /// its end (docs/estimators.md#physical-sanity), else 0.
+        pub implausible: u32 as "uint32",
     }
 }
 
@@ -96,6 +102,10 @@ sample! {
         pub fallback: u32 as "uint32",
         /// 1 in open loop (constant torque), 0 in closed loop.
         pub open_loop: u32 as "uint32",
+        /// 1 while the anti-lock guard holds the brake off (docs/controller.md#anti-lock-guard).
+        pub releasing: u32 as "uint32",
+        /// Releases of the anti-lock guard so far in the run.
+        pub releases: u32 as "uint32",
     }
 }
 
@@ -265,8 +275,8 @@ mod tests {
     fn sizes_are_as_designed() {
         assert_eq!(std::mem::size_of::<Measurement>(), 40);
         assert_eq!(std::mem::size_of::<Truth>(), 88);
-        assert_eq!(std::mem::size_of::<Estimate>(), 80);
-        assert_eq!(std::mem::size_of::<Command>(), 80);
+        assert_eq!(std::mem::size_of::<Estimate>(), 88);
+        assert_eq!(std::mem::size_of::<Command>(), 88);
         assert_eq!(std::mem::size_of::<Timing>(), 72);
         assert_eq!(std::mem::size_of::<Log>(), 264);
     }

@@ -489,8 +489,8 @@ fn report_rejections(
 /// Logs a fallback the controller entered or left (rare: off the per-tick path).
 fn report_event(logs: &Pub<Log>, k: u64, event: ControllerEvent) {
     let level = match event {
-        ControllerEvent::FallbackLeft => LogLevel::Info,
-        ControllerEvent::FallbackEntered(_) => LogLevel::Warn,
+        ControllerEvent::FallbackLeft | ControllerEvent::Resumed { .. } => LogLevel::Info,
+        ControllerEvent::FallbackEntered(_) | ControllerEvent::Released { .. } => LogLevel::Warn,
     };
     let role = Role::Controller;
     match event {
@@ -504,6 +504,15 @@ fn report_event(logs: &Pub<Log>, k: u64, event: ControllerEvent) {
             let text = format_args!("tick {k}: tracking the estimate again");
             log(logs, k, level, role, text);
             eprintln!("slipstream-controller: {text}");
+        }
+        // Releases can come every few seconds: on /stack/log, not on the terminal.
+        ControllerEvent::Released { cause, slip } => {
+            let text = format_args!("tick {k}: anti-lock release ({cause:?}, slip {slip:.3})");
+            log(logs, k, level, role, text);
+        }
+        ControllerEvent::Resumed { ticks } => {
+            let text = format_args!("tick {k}: anti-lock resumed tracking after {ticks} ticks");
+            log(logs, k, level, role, text);
         }
     }
 }

@@ -3,7 +3,8 @@
 
 use serde::Serialize;
 use slipstream_controller::{
-    ControllerConfig, ControllerError, ControllerEvent, ControllerProfile, SlipController,
+    AntiLock, Caution, ControllerConfig, ControllerError, ControllerEvent, ControllerProfile,
+    SlipController,
 };
 use slipstream_estimator::{BuildError, EstimatorConfig, Rmse};
 use slipstream_plant::{Plant, PlantError, PlantStatus};
@@ -20,6 +21,10 @@ pub struct RunConfig {
     pub loop_mode: Option<LoopMode>,
     /// Sensor-noise seed; the scenario's when `None`.
     pub seed: Option<u64>,
+    /// The controller's anti-lock guard (on by default; off gives the paper's plain PI).
+    pub anti_lock: bool,
+    /// k of the cautious set point λ̂* − k·σ (0: the estimate itself).
+    pub caution_k: f64,
 }
 
 impl RunConfig {
@@ -31,8 +36,13 @@ impl RunConfig {
             controller_profile: ControllerProfile::DEFAULT,
             loop_mode: None,
             seed: None,
+            anti_lock: true,
+            caution_k: Self::DEFAULT_CAUTION_K,
         }
     }
+
+    /// k of the cautious set point unless another is asked for (README, "Anti-lock").
+    pub const DEFAULT_CAUTION_K: f64 = 0.0;
 
     pub fn loop_mode(&self) -> LoopMode {
         self.loop_mode.unwrap_or(self.scenario.loop_mode)
@@ -54,6 +64,11 @@ impl RunConfig {
         };
         config.profile = self.controller_profile;
         config.vehicle = Some(*vehicle);
+        config.anti_lock = self.anti_lock.then_some(AntiLock::DEFAULT);
+        config.caution = Caution {
+            k: self.caution_k,
+            ..Caution::NONE
+        };
         config
     }
 }
@@ -97,6 +112,14 @@ pub struct RunSummary {
     pub wheel_locked: bool,
     /// Ticks on which it was locked: a brief lock at a surface change is not a skid to a stop.
     pub locked_ticks: u64,
+    /// The longest run of locked ticks.
+    pub longest_lock_ticks: u64,
+    /// Releases of the anti-lock guard.
+    pub releases: u64,
+    /// Ticks whose estimate had a σ, and those of them with |λ̂* − λ*| ≤ 2σ: the σ's
+    /// calibration (a calibrated σ covers about 95 %).
+    pub sigma_ticks: u64,
+    pub within_2_sigma_ticks: u64,
     pub stop_distance_m: f64,
     pub stop_time_s: f64,
     /// RMSE of the offered set point λ̂* against the true λ*, over every tick; on a tick
@@ -112,6 +135,11 @@ pub struct SummaryBuilder {
     ticks: u64,
     rmse: Rmse,
     locked_ticks: u64,
+    lock_run: u64,
+    longest_lock_ticks: u64,
+    releases: u64,
+    sigma_ticks: u64,
+    within_2_sigma_ticks: u64,
     fallback_ticks: u64,
 }
 
@@ -123,6 +151,19 @@ impl SummaryBuilder {
         self.rmse.add(offered, record.truth.optimal_slip);
         self.ticks += 1;
         self.locked_ticks += u64::from(record.truth.wheel_locked);
+        self.lock_run = if record.truth.wheel_locked != 0 {
+            self.lock_run + 1
+        } else {
+            0
+        };
+        self.longest_lock_ticks = self.longest_lock_ticks.max(self.lock_run);
+        self.releases = u64::from(record.command.releases);
+        let e = &record.estimate;
+        if e.valid != 0 && e.sigma.is_finite() && record.truth.optimal_slip.is_finite() {
+            self.sigma_ticks += 1;
+            let error = (e.optimal_slip - record.truth.optimal_slip).abs();
+            self.within_2_sigma_ticks += u64::from(error <= 2.0 * e.sigma);
+        }
         self.fallback_ticks += u64::from(record.command.fallback);
     }
 
@@ -143,6 +184,10 @@ impl SummaryBuilder {
             stopped: status == PlantStatus::Stopped,
             wheel_locked: self.locked_ticks > 0 || final_truth.wheel_locked != 0,
             locked_ticks: self.locked_ticks,
+            longest_lock_ticks: self.longest_lock_ticks,
+            releases: self.releases,
+            sigma_ticks: self.sigma_ticks,
+            within_2_sigma_ticks: self.within_2_sigma_ticks,
             stop_distance_m: final_truth.position_m,
             stop_time_s: final_truth.t_ns as f64 * 1e-9,
             rmse: self.rmse.value(),

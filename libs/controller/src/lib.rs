@@ -87,6 +87,65 @@ pub struct ControllerConfig {
     /// The vehicle, for the plausibility check of measurements ([`MeasurementGuard`]); without
     /// it only non-finite readings and a speed ≤ 0 are caught.
     pub vehicle: Option<Vehicle>,
+    /// The anti-lock guard (closed loop only); `None` gives the paper's plain PI.
+    pub anti_lock: Option<AntiLock>,
+    /// The cautious set point: λ_ref = λ̂* − k·σ, k this (0: track λ̂* itself).
+    pub caution: Caution,
+}
+
+/// How far the set point backs off the estimate by its uncertainty (docs/controller.md#cautious-set-point):
+/// λ_ref = λ̂* − k·σ, never below `min_share` of λ̂*. The friction curve falls much faster past
+/// its peak than before it, so a set point a little short of the peak costs little grip and
+/// one past it costs much.
+#[derive(serde::Serialize, Debug, Clone, Copy, PartialEq)]
+pub struct Caution {
+    /// k: standard deviations of λ̂* to back off.
+    pub k: f64,
+    /// The set point never backs off below this share of λ̂*.
+    pub min_share: f64,
+}
+
+impl Caution {
+    /// Tracks λ̂* itself.
+    pub const NONE: Self = Self {
+        k: 0.0,
+        min_share: 0.5,
+    };
+
+    /// The set point for estimate `optimal_slip` with uncertainty `sigma` (NaN: none).
+    pub fn set_point(&self, optimal_slip: f64, sigma: f64) -> f64 {
+        if !(self.k > 0.0 && sigma.is_finite() && sigma > 0.0) {
+            return optimal_slip;
+        }
+        (optimal_slip - self.k * sigma).max(self.min_share * optimal_slip)
+    }
+}
+
+/// The anti-lock guard (docs/controller.md#anti-lock-guard): what a real anti-skid system does
+/// when a wheel starts to lock. It watches the measured slip and the wheel's friction torque
+/// (from the wheel equation: r F_x = J ω̇ + T_b) and, at the onset of a lock, releases the
+/// brake, holds it at the torque the runway was seen to bear, and resumes tracking once the
+/// wheel has spun back up to the set point.
+#[derive(serde::Serialize, Debug, Clone, Copy, PartialEq)]
+pub struct AntiLock {
+    /// Onset of a lock: the slip is this far above the set point …
+    pub slip_margin: f64,
+    /// … and rising at least this fast [1/s].
+    pub slip_rate_per_s: f64,
+    /// A slip above this releases whatever its rate.
+    pub slip_limit: f64,
+    /// When the wheel has recovered, the PI resumes from this share of the friction torque the
+    /// runway bears at that moment.
+    pub resume_share: f64,
+}
+
+impl AntiLock {
+    pub const DEFAULT: Self = Self {
+        slip_margin: 0.08,
+        slip_rate_per_s: 12.0,
+        slip_limit: 0.8,
+        resume_share: 0.9,
+    };
 }
 
 impl ControllerConfig {
@@ -104,6 +163,8 @@ impl ControllerConfig {
             wheel_radius_m,
             max_torque_nm,
             vehicle: None,
+            anti_lock: Some(AntiLock::DEFAULT),
+            caution: Caution::NONE,
         }
     }
 
@@ -143,11 +204,38 @@ pub enum FallbackReason {
     BadMeasurement,
 }
 
-/// A change worth logging.
+/// Why the anti-lock guard released the brake.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ReleaseCause {
+    /// The slip rose fast past the set point: a lock starting.
+    LockOnset,
+    /// The slip went past the guard's limit.
+    SlipLimit,
+    /// The estimator asked for it (the `oracle` reference).
+    Requested,
+}
+
+/// A change worth logging.
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub enum ControllerEvent {
     FallbackEntered(FallbackReason),
     FallbackLeft,
+    /// The anti-lock guard released the brake (slip as measured).
+    Released {
+        cause: ReleaseCause,
+        slip: f64,
+    },
+    /// The wheel recovered and the controller tracks again, after `ticks` released.
+    Resumed {
+        ticks: u64,
+    },
+}
+
+/// The anti-lock guard's state.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+struct Release {
+    /// Ticks since the release.
+    ticks: u64,
 }
 
 /// The controller's answer at a tick.
@@ -167,6 +255,11 @@ pub struct SlipController {
     actuator_alpha: f64,
     in_fallback: bool,
     guard: Option<MeasurementGuard>,
+    /// While the anti-lock guard holds the brake off.
+    release: Option<Release>,
+    releases: u32,
+    /// Last tick's measured slip and wheel speed, for their rates.
+    last: Option<(f64, f64)>,
 }
 
 impl SlipController {
@@ -205,6 +298,26 @@ impl SlipController {
             "in (0, 1)",
         )?;
         check(
+            "caution k",
+            config.caution.k,
+            config.caution.k >= 0.0,
+            "≥ 0",
+        )?;
+        if let Some(guard) = config.anti_lock {
+            check(
+                "anti-lock slip_margin",
+                guard.slip_margin,
+                guard.slip_margin > 0.0,
+                "> 0",
+            )?;
+            check(
+                "anti-lock resume_share",
+                guard.resume_share,
+                (0.0..=1.0).contains(&guard.resume_share),
+                "in [0, 1]",
+            )?;
+        }
+        check(
             "open_loop_torque_nm",
             config.open_loop_torque_nm,
             config.open_loop_torque_nm >= 0.0,
@@ -231,6 +344,9 @@ impl SlipController {
             guard: config
                 .vehicle
                 .map(|v| MeasurementGuard::new(&v, Self::MIN_SPEED_MPS)),
+            release: None,
+            releases: 0,
+            last: None,
         })
     }
 
@@ -258,8 +374,74 @@ impl SlipController {
         } else if e.valid == 0 || !(e.optimal_slip > 0.0 && e.optimal_slip < 1.0) {
             (fallback, e.tick, Some(FallbackReason::Invalid))
         } else {
-            (e.optimal_slip, e.tick, None)
+            (
+                self.config.caution.set_point(e.optimal_slip, e.sigma),
+                e.tick,
+                None,
+            )
         }
+    }
+
+    /// The anti-lock guard for this tick: the torque to demand while it holds the brake off
+    /// (`None` while it lets the PI track), and the event if it released or resumed.
+    fn anti_lock(
+        &mut self,
+        measurement: &Measurement,
+        slip: Option<f64>,
+        set_point: f64,
+        requested: bool,
+    ) -> (Option<f64>, Option<ControllerEvent>) {
+        let (Some(guard), Some(slip), LoopMode::Closed) =
+            (self.config.anti_lock, slip, self.config.mode)
+        else {
+            self.last = None;
+            return (None, None);
+        };
+        let omega = measurement.wheel_speed_radps;
+        let (slip_rate, omega_rate) = match self.last {
+            Some((s, w)) => ((slip - s) / TICK_S, (omega - w) / TICK_S),
+            None => (0.0, 0.0),
+        };
+        self.last = Some((slip, omega));
+        // The wheel equation J ω̇ = r F_x − T_b: the torque the runway bears at this slip.
+        let friction_nm = self.config.vehicle.map_or(f64::NAN, |v| {
+            (v.wheel_inertia_kgm2 * omega_rate + measurement.torque_nm).max(0.0)
+        });
+        if let Some(release) = &mut self.release {
+            release.ticks += 1;
+            // Recovered: the wheel has spun back up to the set point. The PI takes over from
+            // the torque the runway bears there, which is what holds the slip.
+            if slip <= set_point {
+                let ticks = release.ticks;
+                self.release = None;
+                let resume_nm = guard.resume_share * friction_nm;
+                return (
+                    resume_nm.is_finite().then_some(-resume_nm),
+                    Some(ControllerEvent::Resumed { ticks }),
+                );
+            }
+            // The tyre's force is set by its slip, not by the brake: with the brake off the
+            // wheel spins up fastest and gets back to a slip that grips soonest.
+            return (Some(0.0), None);
+        }
+        let cause = if requested {
+            Some(ReleaseCause::Requested)
+        } else if slip > guard.slip_limit.max(set_point + guard.slip_margin) {
+            Some(ReleaseCause::SlipLimit)
+        } else if slip > set_point + guard.slip_margin && slip_rate > guard.slip_rate_per_s
+            // A wheel decelerating this hard is locking: no need to wait for the margin.
+            || slip > set_point + 0.25 * guard.slip_margin && slip_rate > 1.5 * guard.slip_rate_per_s
+        {
+            Some(ReleaseCause::LockOnset)
+        } else {
+            None
+        };
+        let Some(cause) = cause else {
+            return (None, None);
+        };
+        self.release = Some(Release { ticks: 0 });
+        self.releases += 1;
+        (Some(0.0), Some(ControllerEvent::Released { cause, slip }))
     }
 
     /// The slip error and the torque demanded: the PI law with back-calculation anti-windup
@@ -307,10 +489,32 @@ impl SlipController {
         if !slip_ok {
             fallback = Some(FallbackReason::BadMeasurement);
         }
-        let (slip_error, demand_nm) = self.regulate(set_point, slip_ok.then_some(slip));
+        let measured = slip_ok.then_some(slip);
+        let requested = estimate.is_some_and(|e| e.release != 0);
+        let (held, guard_event) = self.anti_lock(measurement, measured, set_point, requested);
+
+        let p = self.config.profile;
+        let (slip_error, demand_nm) = match held {
+            // Released: the brake off, the integrator following so the PI could take over.
+            Some(demand_nm) if demand_nm >= 0.0 => {
+                let error = set_point - slip;
+                self.integrator =
+                    demand_nm / self.config.max_torque_nm - p.output_offset - p.kp * error;
+                (error, demand_nm)
+            }
+            // Resumed: the PI starts from the torque the guard hands it (a negative value).
+            Some(resume) => {
+                let error = set_point - slip;
+                self.integrator =
+                    -resume / self.config.max_torque_nm - p.output_offset - p.kp * error;
+                self.regulate(set_point, measured)
+            }
+            None => self.regulate(set_point, measured),
+        };
         self.torque_nm += self.actuator_alpha * (demand_nm - self.torque_nm);
 
         let event = match (fallback, self.in_fallback) {
+            _ if guard_event.is_some() => guard_event,
             (Some(reason), false) => Some(ControllerEvent::FallbackEntered(reason)),
             (None, true) => Some(ControllerEvent::FallbackLeft),
             _ => None,
@@ -331,6 +535,8 @@ impl SlipController {
                 run_delay_ns: 0,
                 fallback: u32::from(fallback_active),
                 open_loop: u32::from(self.config.mode == LoopMode::Open),
+                releasing: u32::from(held.is_some_and(|d| d >= 0.0)),
+                releases: self.releases,
             },
             event: if self.config.mode == LoopMode::Closed {
                 event

@@ -104,7 +104,8 @@ impl EstimatorConfig {
     pub fn build(&self, vehicle: Vehicle) -> Result<Estimator, BuildError> {
         self.validate()?;
         let core: Box<dyn OptimalSlipEstimator> = match self.variant {
-            VariantCode::Gt => Box::new(GroundTruth),
+            VariantCode::Gt => Box::new(GroundTruth::new(false)),
+            VariantCode::Oracle => Box::new(GroundTruth::new(true)),
             VariantCode::Fixed => Box::new(FixedSetPoint {
                 slip: self.fixed_slip,
             }),

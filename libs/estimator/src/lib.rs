@@ -14,5 +14,5 @@ pub mod variants;
 
 pub use config::{BuildError, EstimatorConfig};
 pub use inverse::{InverseModel, InverseModelConfig, SlipFriction};
-pub use pipeline::{Bank, Estimator, Rmse};
+pub use pipeline::{Bank, Estimator, Rmse, MAX_PLAUSIBLE_OPTIMAL_SLIP};
 pub use variants::{EstimatorInput, OptimalSlipEstimator, RawEstimate};

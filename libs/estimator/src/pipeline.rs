@@ -55,13 +55,15 @@ impl Estimator {
         let raw = self
             .core
             .estimate(&input(measurement, &pair, true_optimal_slip));
-        output(
+        let mut estimate = output(
             measurement,
             &pair,
             raw,
             &mut self.output_filter,
             self.core.variant(),
-        )
+        );
+        estimate.release = u32::from(self.core.release_requested());
+        estimate
     }
 
     /// The variant inside, for a [`Bank`].
@@ -91,15 +93,30 @@ fn input(measurement: &Measurement, pair: &SlipFriction, true_optimal_slip: f64)
     }
 }
 
+/// The largest optimal slip an estimator may offer (docs/estimators.md#physical-sanity). A
+/// fitted or learned peak further out is no runway's — a fit of pairs that all lie before the
+/// peak (a curve still rising at λ = 1), or of a locked wheel's pairs, looks like that — and is
+/// bounded to this, flagged `implausible`: the slip then rises far enough for the fit to see
+/// the curve turn, where a conservative fallback would hold it where nothing can be learned.
+/// The references (`gt`, `oracle`) pass the truth as it is.
+pub const MAX_PLAUSIBLE_OPTIMAL_SLIP: f64 = 0.6;
+
 /// The estimate sample of tick k from a variant's raw answer, through the output filter.
 #[inline]
 fn output(
     measurement: &Measurement,
     pair: &SlipFriction,
-    raw: RawEstimate,
+    mut raw: RawEstimate,
     filter: &mut Option<LowPass>,
     variant: VariantCode,
 ) -> Estimate {
+    let reference = matches!(variant, VariantCode::Gt | VariantCode::Oracle);
+    let implausible = !reference && raw.valid && raw.optimal_slip > MAX_PLAUSIBLE_OPTIMAL_SLIP;
+    // What the variant said, bounded or not.
+    let unbounded = raw.optimal_slip;
+    if implausible {
+        raw.optimal_slip = MAX_PLAUSIBLE_OPTIMAL_SLIP;
+    }
     let optimal_slip = match (filter, raw.valid) {
         (Some(filter), true) => filter.update(raw.optimal_slip),
         (Some(filter), false) => filter.value().unwrap_or(f64::NAN),
@@ -111,12 +128,14 @@ fn output(
         slip: pair.slip,
         friction: pair.friction,
         optimal_slip,
-        raw_optimal_slip: raw.optimal_slip,
+        raw_optimal_slip: unbounded,
         sigma: raw.sigma,
         compute_ns: 0,
         run_delay_ns: 0,
         variant: variant.code(),
         valid: u32::from(raw.valid && optimal_slip.is_finite()),
+        release: 0,
+        implausible: u32::from(implausible),
     }
 }
 
@@ -255,6 +274,9 @@ impl Bank {
                 &mut member.filter,
                 member.variant,
             );
+            if let Source::Own(core) = &member.source {
+                out.release = u32::from(core.release_requested());
+            }
         }
     }
 }

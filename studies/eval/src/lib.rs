@@ -57,6 +57,11 @@ pub struct EvalRow {
     pub stop_time_s: f64,
     pub stopped: bool,
     pub wheel_locked: bool,
+    /// Ticks (ms) the wheel was locked, and the longest lock.
+    pub locked_ticks: u64,
+    pub longest_lock_ticks: u64,
+    /// Releases of the anti-lock guard.
+    pub releases: u64,
     pub ticks: u64,
     /// The run's recording, relative to the report.
     pub mcap: String,
@@ -101,7 +106,7 @@ pub struct Comparison {
 pub fn default_variants(loop_mode: LoopMode) -> Vec<VariantCode> {
     use VariantCode::*;
     match loop_mode {
-        LoopMode::Closed => vec![Gt, Fixed, Rls, RlsCd, MlpS, MlpD, Kal, MlpCl],
+        LoopMode::Closed => vec![Gt, Oracle, Fixed, Rls, RlsCd, MlpS, MlpD, Kal, MlpCl],
         LoopMode::Open => vec![Rls, RlsCd, MlpS, MlpD, Kal, MlpCl],
     }
 }
@@ -268,6 +273,9 @@ fn one_run(
         stop_time_s: run.stop_time_s,
         stopped: run.stopped,
         wheel_locked: run.wheel_locked,
+        locked_ticks: run.locked_ticks,
+        longest_lock_ticks: run.longest_lock_ticks,
+        releases: run.releases,
         ticks: run.ticks,
         mcap: mcap
             .strip_prefix(out)

@@ -63,6 +63,25 @@ fn per_scenario(report: &Report, value: fn(&EvalRow) -> f64, digits: usize) -> S
     table.render()
 }
 
+/// Per scenario and estimator: `locked (longest) / releases`.
+fn locks(report: &Report) -> String {
+    let mut table = Table::left(
+        std::iter::once("scenario".to_owned()).chain(report.estimators.iter().cloned()),
+    );
+    for s in &report.scenarios {
+        let cells = report.estimators.iter().map(|v| {
+            report.run(s, v).map_or("–".to_owned(), |r| {
+                format!(
+                    "{} ({}) / {}",
+                    r.locked_ticks, r.longest_lock_ticks, r.releases
+                )
+            })
+        });
+        table.row(std::iter::once(s.clone()).chain(cells));
+    }
+    table.render()
+}
+
 pub(crate) fn report(report: &Report, figures: &[(String, String)]) -> String {
     let mut md = String::new();
     let _ = writeln!(
@@ -85,6 +104,11 @@ pub(crate) fn report(report: &Report, figures: &[(String, String)]) -> String {
         md += &per_scenario(report, |r| r.stop_distance_m, 1);
         let _ = writeln!(md, "\n## Stopping time [s] (Table 5)\n");
         md += &per_scenario(report, |r| r.stop_time_s, 2);
+        let _ = writeln!(
+            md,
+            "\n## Locked wheel: locked ms over the run (longest lock), anti-lock releases\n"
+        );
+        md += &locks(report);
     }
     if !report.comparisons.is_empty() {
         let _ = writeln!(md, "\n## Against the paper's claims\n");

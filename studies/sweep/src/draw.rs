@@ -189,8 +189,8 @@ mod tests {
     use super::*;
 
     fn spec() -> Spec {
-        let path =
-            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../sweeps/generalisation.toml");
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../../sweeps/generalisation.toml");
         Spec::load(&path).unwrap()
     }
 
@@ -217,7 +217,7 @@ mod tests {
 
     #[test]
     fn the_paper_sweep_is_the_suite_with_new_seeds() {
-        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../sweeps/paper.toml");
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../sweeps/paper.toml");
         let spec = Spec::load(&path).unwrap();
         let n = slipstream_scenarios::SUITE.len() as u64;
         let first = slipstream_scenarios::parse("a", &spec.draw(0).text).unwrap();

@@ -39,6 +39,18 @@ impl Row {
         self.field("wheel_locked").and_then(|v| v.as_bool()) == Some(true)
     }
 
+    /// A count of the run's summary (0 where the summary has none: older rows).
+    fn count(&self, name: &str) -> u64 {
+        self.field(name).and_then(|v| v.as_u64()).unwrap_or(0)
+    }
+
+    /// The longest lock, in ticks (rows from before it was recorded: the locked ticks).
+    pub fn longest_lock_ticks(&self) -> u64 {
+        self.field("longest_lock_ticks")
+            .and_then(|v| v.as_u64())
+            .unwrap_or_else(|| self.count("locked_ticks"))
+    }
+
     /// Fills in `ratio_to_gt` of every row of a run from its `gt` row.
     pub fn set_ratios(rows: &mut [Row]) {
         let gt = rows
@@ -82,6 +94,19 @@ pub struct EstimatorStats {
     /// Runs in which the wheel locked, and those of them in which `gt`'s did not.
     pub wheel_locks: usize,
     pub locks_gt_avoids: usize,
+    /// Locked ticks over all runs, and the longest lock of any run [ticks = ms].
+    pub locked_ticks: u64,
+    pub longest_lock_ticks: u64,
+    /// Runs locked for longer than 100 ms and than 1 s at a stretch.
+    pub runs_locked_over_100ms: usize,
+    pub runs_locked_over_1s: usize,
+    /// Releases of the anti-lock guard over all runs.
+    pub releases: u64,
+    /// Runs that did not slow to the stop speed within their time limit.
+    pub not_stopped: usize,
+    /// Share of the ticks with a σ where |λ̂* − λ*| ≤ 2σ (none for variants without σ).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub within_2_sigma: Option<f64>,
 }
 
 /// A run worth a look: the largest ratios.
@@ -143,6 +168,9 @@ fn find<'a>(rows: &[&'a Row], name: &str) -> Option<&'a Row> {
 fn stats(estimator: &str, by_run: &BTreeMap<u64, Vec<&Row>>) -> EstimatorStats {
     let mut ratios = Vec::new();
     let (mut failed, mut locks, mut locks_gt_avoids) = (0, 0, 0);
+    let (mut locked_ticks, mut longest, mut over_100ms, mut over_1s) = (0, 0, 0, 0);
+    let (mut releases, mut not_stopped) = (0, 0);
+    let (mut sigma_ticks, mut within) = (0, 0);
     let (mut vs_rls, mut vs_fixed) = ((0usize, 0usize), (0usize, 0usize));
     for rows in by_run.values() {
         let Some(row) = find(rows, estimator) else {
@@ -158,6 +186,15 @@ fn stats(estimator: &str, by_run: &BTreeMap<u64, Vec<&Row>>) -> EstimatorStats {
                 locks_gt_avoids += 1;
             }
         }
+        let lock = row.longest_lock_ticks();
+        locked_ticks += row.count("locked_ticks");
+        longest = longest.max(lock);
+        over_100ms += usize::from(lock > 100);
+        over_1s += usize::from(lock > 1000);
+        releases += row.count("releases");
+        sigma_ticks += row.count("sigma_ticks");
+        within += row.count("within_2_sigma_ticks");
+        not_stopped += usize::from(row.field("stopped").and_then(|v| v.as_bool()) == Some(false));
         let Some(ratio) = row.ratio_to_gt else {
             continue;
         };
@@ -165,7 +202,8 @@ fn stats(estimator: &str, by_run: &BTreeMap<u64, Vec<&Row>>) -> EstimatorStats {
         for (other, tally) in [("rls", &mut vs_rls), ("fixed", &mut vs_fixed)] {
             if let Some(theirs) = find(rows, other).and_then(|r| r.ratio_to_gt) {
                 tally.1 += 1;
-                tally.0 += usize::from(ratio < theirs);
+                // A skid is never a win, however short the stop.
+                tally.0 += usize::from(ratio < theirs && !row.wheel_locked());
             }
         }
     }
@@ -200,6 +238,13 @@ fn stats(estimator: &str, by_run: &BTreeMap<u64, Vec<&Row>>) -> EstimatorStats {
         },
         wheel_locks: locks,
         locks_gt_avoids,
+        locked_ticks,
+        longest_lock_ticks: longest,
+        runs_locked_over_100ms: over_100ms,
+        runs_locked_over_1s: over_1s,
+        releases,
+        not_stopped,
+        within_2_sigma: (sigma_ticks > 0).then(|| within as f64 / sigma_ticks as f64),
     }
 }
 
@@ -258,14 +303,16 @@ impl Report {
     }
 
     /// `report.md`: the tables, the worst runs with the commands that re-run them, the figure.
-    pub fn markdown(&self, spec_path: &str, figure: Option<&str>) -> String {
+    pub fn markdown(&self, spec_path: &str, figures: &[(&str, &str)]) -> String {
         let mut md = format!("# Sweep `{}`: {} runs\n\n", self.sweep, self.runs);
         md += "Stopping distance over `gt`'s on the same drawn scenario (1.000 = braking as if λ* \
                were known); 95 % bootstrap intervals; wins are runs stopped shorter than `rls` / \
-               `fixed`; locks `gt` avoids are runs where the wheel locked and `gt`'s did not.\n\n";
+               `fixed` (a run whose wheel locked is never a win); locks `gt` avoids are runs where the \
+               wheel locked and `gt`'s did not; locked time is over all runs (1 tick = 1 ms), \
+               with the longest lock of any run.\n\n";
         md += &table(&self.estimators);
-        if let Some(figure) = figure {
-            let _ = writeln!(md, "\n![ratio to gt, cumulative]({figure})\n");
+        for (caption, path) in figures {
+            let _ = writeln!(md, "\n![{caption}]({path})\n");
         }
         md += "\n## By class of scenario\n";
         for (class, stats) in &self.by_class {
@@ -327,6 +374,11 @@ fn table(stats: &[EstimatorStats]) -> String {
         ("beats rls", Right),
         ("beats fixed", Right),
         ("locks (gt avoids)", Right),
+        ("locked ms (longest)", Right),
+        ("locked > 100 ms / > 1 s", Right),
+        ("releases", Right),
+        ("not stopped", Right),
+        ("within 2σ", Right),
         ("failed", Right),
     ]);
     for s in stats {
@@ -346,6 +398,11 @@ fn table(stats: &[EstimatorStats]) -> String {
             pct(s.beats_rls),
             pct(s.beats_fixed),
             format!("{} ({})", s.wheel_locks, s.locks_gt_avoids),
+            format!("{} ({})", s.locked_ticks, s.longest_lock_ticks),
+            format!("{} / {}", s.runs_locked_over_100ms, s.runs_locked_over_1s),
+            s.releases.to_string(),
+            s.not_stopped.to_string(),
+            pct(s.within_2_sigma),
             s.failed.to_string(),
         ]);
     }
@@ -400,6 +457,6 @@ mod tests {
         assert_eq!((gt.median, gt.worst), (1.0, 1.0));
         assert_eq!(report.worst[0].ratio_to_gt, 1.19);
         assert_eq!(report.errors.len(), 1);
-        assert!(report.markdown("s.toml", None).contains("--draw 19"));
+        assert!(report.markdown("s.toml", &[]).contains("--draw 19"));
     }
 }

@@ -180,7 +180,8 @@ pub fn read_lines(path: &Path) -> Result<Vec<Row>> {
     Ok(rows)
 }
 
-/// report.json, report.md and plots/ratio.svg in `out`; the report and its Markdown.
+/// report.json, report.md and plots/ (ratio.svg, locks.svg) in `out`; the report and its
+/// Markdown.
 pub fn write_report(
     spec: &Spec,
     spec_path: &Path,
@@ -218,10 +219,52 @@ pub fn write_report(
         "stop-distance ratio to gt",
         &series,
     )
-    .map(|()| "plots/ratio.svg")
+    .map(|()| ("ratio to gt, cumulative", "plots/ratio.svg"))
     .map_err(|e| eprintln!("warning: no figure: {e:#}"))
     .ok();
-    let markdown = report.markdown(&spec_path.display().to_string(), figure);
+    let groups: Vec<String> = report
+        .estimators
+        .iter()
+        .map(|s| s.estimator.clone())
+        .collect();
+    let locks = [
+        (
+            "runs locked at all",
+            report
+                .estimators
+                .iter()
+                .map(|s| s.wheel_locks as f64)
+                .collect(),
+        ),
+        (
+            "locked > 100 ms",
+            report
+                .estimators
+                .iter()
+                .map(|s| s.runs_locked_over_100ms as f64)
+                .collect(),
+        ),
+        (
+            "locked > 1 s",
+            report
+                .estimators
+                .iter()
+                .map(|s| s.runs_locked_over_1s as f64)
+                .collect(),
+        ),
+    ];
+    let lock_figure = slipstream_report::plot::grouped_bars(
+        &plots.join("locks.svg"),
+        &format!("sweep {}: runs whose wheel locked", spec.name),
+        "runs",
+        &groups,
+        &locks,
+    )
+    .map(|()| ("runs whose wheel locked", "plots/locks.svg"))
+    .map_err(|e| eprintln!("warning: no figure: {e:#}"))
+    .ok();
+    let figures: Vec<(&str, &str)> = [figure, lock_figure].into_iter().flatten().collect();
+    let markdown = report.markdown(&spec_path.display().to_string(), &figures);
     std::fs::write(out.join("report.md"), &markdown).context("writing report.md")?;
     Ok((report, markdown))
 }

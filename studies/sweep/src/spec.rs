@@ -424,7 +424,7 @@ mod tests {
     fn shipped_specs_parse() {
         for file in ["generalisation.toml", "paper.toml"] {
             let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-                .join("../sweeps")
+                .join("../../sweeps")
                 .join(file);
             let spec = Spec::load(&path).unwrap_or_else(|e| panic!("{file}: {e}"));
             assert!(spec.runs > 0 && !spec.estimators.is_empty(), "{spec:?}");

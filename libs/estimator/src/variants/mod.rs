@@ -57,6 +57,12 @@ pub trait OptimalSlipEstimator: Send {
     /// Consumes tick k's pair and returns λ̂* for tick k.
     fn estimate(&mut self, input: &EstimatorInput) -> RawEstimate;
 
+    /// Whether the last `estimate` asks the controller to release the brake now (only the
+    /// `oracle` reference does).
+    fn release_requested(&self) -> bool {
+        false
+    }
+
     /// Back to the state before the first tick.
     fn reset(&mut self);
 }

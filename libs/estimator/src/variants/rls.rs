@@ -29,6 +29,9 @@ pub struct RlsConfig {
     /// `rls-cd`: restart the covariance at P0 when the surface changes (see
     /// [`ChangeDetection`]); `None` is the paper's `rls`.
     pub change_detection: Option<ChangeDetection>,
+    /// Scale of the reported σ of λ̂* (1: as the covariance gives it), chosen so that the 2σ
+    /// band covers about 95 % of ticks on the generalisation sweep.
+    pub sigma_scale: f64,
 }
 
 /// A change of surface, told by the fit: |μ̂ − H(λ̂) θ| above `innovation` for `ticks`
@@ -58,6 +61,7 @@ impl Default for RlsConfig {
             initial_parameters: [0.61, -0.225, 0.09, -0.595, -0.125],
             max_covariance_trace: Some(100.0),
             change_detection: None,
+            sigma_scale: 25.0,
         }
     }
 }
@@ -158,6 +162,9 @@ fn derivatives(theta: &Vector5, slip: f64) -> (f64, f64) {
     (d1, d2)
 }
 
+/// Pairs of at least this slip are a locking wheel's and are not fitted.
+pub const LOCKED_SLIP: f64 = 0.9;
+
 /// The RLS estimator.
 #[derive(Debug, Clone)]
 pub struct Rls {
@@ -170,6 +177,11 @@ pub struct Rls {
     surprised: u32,
     /// Covariance restarts so far (`rls-cd`).
     restarts: u64,
+    /// Exponentially forgotten mean of the squared innovation: the variance of μ̂ about the
+    /// fitted curve, which scales P into the covariance of θ.
+    residual_variance: f64,
+    /// Standard deviation of the peak, from the covariance of θ through the peak's sensitivity.
+    sigma: f64,
 }
 
 impl Rls {
@@ -185,7 +197,30 @@ impl Rls {
             optimal_slip,
             surprised: 0,
             restarts: 0,
+            residual_variance: 0.0,
+            sigma: f64::NAN,
         }
+    }
+
+    /// σ of the peak λ* of the fitted curve: λ* solves f'(λ; θ) = 0, so dλ*/dθ = −∂f'/∂θ / f''
+    /// and σ² = s² gᵀ P g with g that gradient, P the RLS covariance and s² the residual
+    /// variance. NaN where the peak is not an interior maximum (f'' ≥ 0: at an end of the range).
+    fn peak_sigma(&self) -> f64 {
+        let x = self.optimal_slip;
+        let (_, d2) = derivatives(&self.theta, x);
+        if !(d2 < 0.0) || x <= 0.0 || x >= 1.0 {
+            return f64::NAN;
+        }
+        let dfdtheta = Vector5::new(
+            0.0,
+            1.0,
+            -RATES[0] * (-RATES[0] * x).exp(),
+            -RATES[1] * (-RATES[1] * x).exp(),
+            -RATES[2] * (-RATES[2] * x).exp(),
+        );
+        let g = dfdtheta / -d2;
+        let variance = self.residual_variance * g.dot(&(self.covariance * g));
+        (self.config.sigma_scale * variance.max(0.0).sqrt()).min(1.0)
     }
 
     /// How often `rls-cd` restarted its covariance on a change of surface.
@@ -206,6 +241,8 @@ impl Rls {
         let denominator = self.config.forgetting + h.dot(&ph);
         let gain = ph / denominator;
         let innovation = friction - h.dot(&self.theta);
+        let f = self.config.forgetting;
+        self.residual_variance = f * self.residual_variance + (1.0 - f) * innovation * innovation;
         if let Some(change) = self.config.change_detection {
             self.surprised = if innovation.abs() > change.innovation {
                 self.surprised + 1
@@ -246,13 +283,17 @@ impl OptimalSlipEstimator for Rls {
     }
 
     fn estimate(&mut self, input: &EstimatorInput) -> RawEstimate {
-        if input.valid && input.slip.is_finite() && input.friction.is_finite() {
+        // A locked (or locking) wheel's pairs sit at the end of the curve, where no runway has
+        // its peak; fitted, they pull the peak there and then confirm it (docs/estimators.md#physical-sanity).
+        let locked = input.slip >= LOCKED_SLIP;
+        if input.valid && !locked && input.slip.is_finite() && input.friction.is_finite() {
             self.update(input.slip.clamp(0.0, 1.0), input.friction);
             self.optimal_slip = self.peaks.peak(&self.theta);
+            self.sigma = self.peak_sigma();
         }
         RawEstimate {
             optimal_slip: self.optimal_slip,
-            sigma: f64::NAN,
+            sigma: self.sigma,
             valid: true,
         }
     }
