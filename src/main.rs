@@ -3,15 +3,14 @@
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use slipstream_run::{Mode, Overrun, RunSpec};
-use slipstream_services::{LaunchOptions, TickSink};
-use slipstream_sim::{RunConfig, RunSummary};
+use slipstream_services::LaunchOptions;
+use slipstream_sim::TickSink;
 use std::io::Write;
 use std::process::ExitCode;
 
 mod eval;
 mod replay;
 mod sweep;
-mod trace;
 #[cfg(feature = "train")]
 mod train;
 
@@ -181,7 +180,10 @@ fn run_stack(args: RunArgs) -> Result<()> {
         Some(args.out.clone().unwrap_or_else(|| default_recording(spec)))
     };
     let sink = match &args.sim.trace {
-        Some(path) => Some(Box::new(trace::TraceWriter::create(path)?) as Box<dyn TickSink>),
+        Some(path) => Some(Box::new(
+            slipstream_sim::TraceWriter::create(path)
+                .with_context(|| format!("cannot create trace file {}", path.display()))?,
+        ) as Box<dyn TickSink>),
         None => None,
     };
     let options = LaunchOptions {
@@ -203,7 +205,7 @@ fn run_stack(args: RunArgs) -> Result<()> {
         return emit(&(serde_json::to_string(&summary)? + "\n"));
     }
     let config = spec.run_config()?;
-    let mut text = summary_text(&config, &summary.run);
+    let mut text = summary.run.text(&config);
     let l = summary.loop_latency_us;
     text += &format!(
         "stack        {} mode, loop latency p50 {:.1} µs, p99 {:.1} µs, max {:.1} µs, {} deadline misses\n",
@@ -277,13 +279,14 @@ fn sim(args: SimArgs) -> Result<()> {
     let config = args.spec.run_config()?;
     let summary = match &args.trace {
         None => slipstream_sim::run(&config),
-        Some(path) => trace::run_traced(&config, path)?,
+        Some(path) => slipstream_sim::run_traced(&config, path)
+            .with_context(|| format!("cannot write trace file {}", path.display()))?,
     }
     .with_context(|| format!("scenario `{}`", config.scenario.name))?;
     if args.json {
         emit(&(serde_json::to_string(&summary)? + "\n"))
     } else {
-        emit(&summary_text(&config, &summary))
+        emit(&summary.text(&config))
     }
 }
 
@@ -296,45 +299,6 @@ fn emit(text: &str) -> Result<()> {
         }
         _ => Ok(()),
     }
-}
-
-fn summary_text(config: &RunConfig, s: &RunSummary) -> String {
-    let scenario = &config.scenario;
-    let outcome = if s.stopped {
-        format!("slowed to {} m/s", scenario.stop_speed_mps)
-    } else {
-        format!("time limit of {} s reached", scenario.time_limit_s)
-    };
-    let mut text = format!(
-        "scenario     {} — {}\n\
-         estimator    {} ({} loop, controller `{}`, seed {})\n\
-         outcome      {outcome}{}\n\
-         distance     {:.1} m\n\
-         time         {:.3} s ({} ticks)\n\
-         λ* RMSE      {:.4}\n",
-        s.scenario,
-        scenario.description,
-        s.estimator,
-        s.loop_mode,
-        s.controller,
-        s.seed,
-        if s.wheel_locked {
-            format!(", the wheel locked for {} ms", s.locked_ticks)
-        } else {
-            String::new()
-        },
-        s.stop_distance_m,
-        s.stop_time_s,
-        s.ticks,
-        s.rmse,
-    );
-    if s.fallback_ticks > 0 {
-        text += &format!(
-            "fallback     {} ticks on the conservative set point\n",
-            s.fallback_ticks
-        );
-    }
-    text
 }
 
 fn inspect(file: &std::path::Path) -> Result<()> {

@@ -94,35 +94,7 @@ pub fn run(args: ReplayArgs) -> Result<()> {
     if args.json {
         emit(&(serde_json::to_string(&report)? + "\n"))?;
     } else {
-        let mut text = format!(
-            "{:<40} {:<8} {:<9} {:>9} {:>8}\n",
-            "file", "scenario", "estimator", "rmse", "ticks"
-        );
-        for r in &report.rows {
-            text += &format!(
-                "{:<40} {:<8} {:<9} {:>9.4} {:>8}\n",
-                r.file, r.scenario, r.estimator, r.rmse, r.ticks
-            );
-        }
-        for v in &report.verified {
-            text += &format!(
-                "verify {}: `{}` {} over {} estimates\n",
-                v.file,
-                v.estimator,
-                if v.identical {
-                    "reproduced bit for bit"
-                } else {
-                    "DIFFERS"
-                },
-                v.compared
-            );
-        }
-        let ticks: u64 = report.rows.iter().map(|r| r.ticks).sum();
-        text += &format!(
-            "{} files, {} rows, {ticks} estimator ticks in {elapsed:.2} s\n",
-            args.files.len(),
-            report.rows.len()
-        );
+        let text = report.text(args.files.len(), elapsed);
         emit(&text)?;
     }
     for e in &report.errors {

@@ -74,8 +74,9 @@ fn unknown_names_list_the_valid_ones() {
     assert!(!out.status.success());
     assert!(
         stderr(&out).contains("invalid value 'lstm' for '--estimator")
-            && stderr(&out)
-                .contains("[possible values: gt, fixed, rls, mlp-s, mlp-d, kal, rls-cd, mlp-cl]"),
+            && stderr(&out).contains(
+                "[possible values: gt, fixed, rls, mlp-s, mlp-d, kal, rls-cd, mlp-cl, oracle]"
+            ),
         "{}",
         stderr(&out)
     );

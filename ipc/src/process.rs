@@ -50,18 +50,16 @@ pub fn steal_ticks() -> Option<u64> {
     stat.lines().next()?.split_whitespace().nth(8)?.parse().ok()
 }
 
-/// Environment variable in which the launcher tells a child its pid, for [`die_with_parent`].
-pub const PARENT_PID_VAR: &str = "SLIPSTREAM_LAUNCHER_PID";
+/// The argument in which the launcher tells a child its pid, for [`die_with_parent`].
+pub const LAUNCHER_PID_ARG: &str = "--launcher-pid";
 
 /// Makes the process end (SIGTERM) with its launcher, whatever kills the launcher. A launcher
 /// that died before the request took effect has left the process with a new parent, which no
-/// death signal will announce: the process then ends at once. The launcher's pid comes from
-/// [`PARENT_PID_VAR`]; without it, the parent at the time of the call is taken.
-pub fn die_with_parent() {
-    let expected = std::env::var(PARENT_PID_VAR)
-        .ok()
-        .and_then(|p| p.parse().ok())
-        .map_or_else(getppid, Pid::from_raw);
+/// death signal will announce: the process then ends at once. `launcher_pid` is what the
+/// launcher passed as [`LAUNCHER_PID_ARG`]; without it, the parent at the time of the call is
+/// taken.
+pub fn die_with_parent(launcher_pid: Option<i32>) {
+    let expected = launcher_pid.map_or_else(getppid, Pid::from_raw);
     if nix::sys::prctl::set_pdeathsig(Signal::SIGTERM).is_err() {
         return;
     }

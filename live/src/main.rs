@@ -25,6 +25,9 @@ use std::time::{Duration, Instant};
 
 #[derive(Parser)]
 struct Args {
+    /// The launcher's pid: the process ends with it.
+    #[arg(long)]
+    launcher_pid: Option<i32>,
     /// Namespace of the run's iceoryx2 services.
     #[arg(long)]
     namespace: String,
@@ -38,7 +41,7 @@ struct Args {
     #[arg(long)]
     start_epoch_ns: u64,
     /// The run's pacing: in realtime the bridge keeps off the loop's core.
-    #[arg(long, value_enum, default_value = "realtime")]
+    #[arg(long, value_enum, default_value = "lockstep")]
     mode: Mode,
 }
 
@@ -314,9 +317,9 @@ fn lost(relays: &[Relay], skipped: u64) -> BTreeMap<String, u64> {
 }
 
 fn main() -> std::process::ExitCode {
-    ipc::process::die_with_parent();
-    ipc::quiet();
     let args = Args::parse();
+    ipc::process::die_with_parent(args.launcher_pid);
+    ipc::quiet();
     match run(&args) {
         Ok(report) => {
             println!("{}", serde_json::to_string(&report).unwrap_or_default());

@@ -12,6 +12,9 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 #[derive(Parser)]
 struct Args {
+    /// The launcher's pid: the process ends with it.
+    #[arg(long)]
+    launcher_pid: Option<i32>,
     /// Namespace of the run's iceoryx2 services.
     #[arg(long)]
     namespace: String,
@@ -105,9 +108,9 @@ fn run(args: &Args) -> Result<[u64; 6]> {
 }
 
 fn main() -> std::process::ExitCode {
-    ipc::process::die_with_parent();
-    ipc::quiet();
     let args = Args::parse();
+    ipc::process::die_with_parent(args.launcher_pid);
+    ipc::quiet();
     match run(&args) {
         Ok(counts) => {
             let counts: BTreeMap<&str, u64> = TOPICS.iter().copied().zip(counts).collect();

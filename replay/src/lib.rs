@@ -336,6 +336,44 @@ pub struct ReplayOptions {
     pub threads: usize,
 }
 
+impl Report {
+    /// The replay table as `slipstream replay` prints it: a row per (file, variant), the
+    /// verification of each file, and the totals (`files` inputs in `elapsed_s`).
+    pub fn text(&self, files: usize, elapsed_s: f64) -> String {
+        let elapsed = elapsed_s;
+        let mut text = format!(
+            "{:<40} {:<8} {:<9} {:>9} {:>8}\n",
+            "file", "scenario", "estimator", "rmse", "ticks"
+        );
+        for r in &self.rows {
+            text += &format!(
+                "{:<40} {:<8} {:<9} {:>9.4} {:>8}\n",
+                r.file, r.scenario, r.estimator, r.rmse, r.ticks
+            );
+        }
+        for v in &self.verified {
+            text += &format!(
+                "verify {}: `{}` {} over {} estimates\n",
+                v.file,
+                v.estimator,
+                if v.identical {
+                    "reproduced bit for bit"
+                } else {
+                    "DIFFERS"
+                },
+                v.compared
+            );
+        }
+        let ticks: u64 = self.rows.iter().map(|r| r.ticks).sum();
+        text += &format!(
+            "{} files, {} rows, {ticks} estimator ticks in {elapsed:.2} s\n",
+            files,
+            self.rows.len()
+        );
+        text
+    }
+}
+
 /// One row of the replay table.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct Row {

@@ -1,7 +1,7 @@
 //! `slipstream run`: starts the service processes of a run in their own namespace, watches
 //! them, assembles the summary from what they publish, and stops them all however it ends.
 
-use crate::observe::{observe, MissCauses, Observed, OverrunEvent, TickSink};
+use crate::observe::{observe, MissCauses, Observed, OverrunEvent};
 use anyhow::{anyhow, bail, Context, Result};
 use serde::Serialize;
 use slipstream_ipc::process::{signal_name, terminate, TERMINATED_EXIT_CODE};
@@ -9,6 +9,7 @@ use slipstream_ipc::{self as ipc, Stack};
 use slipstream_plant::PlantStatus;
 use slipstream_run::{LiveAddress, LiveReport, Manifest, Mode, Overrun, RunSpec, Scheduling};
 use slipstream_schemas::{Role, TOPICS};
+use slipstream_sim::TickSink;
 use slipstream_sim::{RunConfig, RunSummary};
 use std::collections::BTreeMap;
 use std::io::{BufRead, Write};
@@ -231,7 +232,10 @@ fn new_namespace(start_epoch_ns: u64) -> String {
 /// A child process of the launcher, told who its launcher is (see `die_with_parent`).
 fn child_process(binary: &std::path::Path) -> Process {
     let mut process = Process::new(binary);
-    process.env(ipc::process::PARENT_PID_VAR, std::process::id().to_string());
+    process.args([
+        ipc::process::LAUNCHER_PID_ARG,
+        &std::process::id().to_string(),
+    ]);
     process
 }
 

@@ -9,4 +9,4 @@ mod observe;
 pub mod roles;
 
 pub use launcher::{launch, LaunchError, LaunchOptions, LiveOptions, LiveSummary, StackSummary};
-pub use observe::{MissCauses, OverrunEvent, TickSink, COMPUTE_BUDGET_NS, WAIT_BUDGET_NS};
+pub use observe::{MissCauses, OverrunEvent, COMPUTE_BUDGET_NS, WAIT_BUDGET_NS};

@@ -4,18 +4,11 @@
 use anyhow::{anyhow, Result};
 use slipstream_ipc::{self as ipc, AllChannels, Stack};
 use slipstream_schemas::{Command, Estimate, Measurement, Timing, Truth};
-use slipstream_sim::{SummaryBuilder, TickRecord};
+use slipstream_sim::{SummaryBuilder, TickRecord, TickSink};
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{mpsc, Arc};
 use std::time::{Duration, Instant};
-
-/// Where the observer hands each complete tick (the CLI's `--trace` writer, say).
-pub trait TickSink: Send {
-    fn tick(&mut self, record: &TickRecord) -> std::io::Result<()>;
-    /// After the last tick.
-    fn finish(&mut self) -> std::io::Result<()>;
-}
 
 /// What the observer thread collected.
 #[derive(Default)]

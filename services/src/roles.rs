@@ -34,6 +34,9 @@ pub struct ServiceArgs {
     pub observers: usize,
     #[command(flatten)]
     pub scheduling: Scheduling,
+    /// The launcher's pid: the process ends with it.
+    #[arg(long)]
+    pub launcher_pid: Option<i32>,
 }
 
 impl ServiceArgs {
@@ -606,9 +609,9 @@ pub struct Terminated;
 /// Entry point of a service binary.
 pub fn main(role: Role) -> std::process::ExitCode {
     use clap::Parser;
-    ipc::process::die_with_parent();
-    ipc::quiet();
     let args = ServiceArgs::parse();
+    ipc::process::die_with_parent(args.launcher_pid);
+    ipc::quiet();
     if args.mode == Mode::Lockstep {
         // Only where `--affinity` says: a lockstep run is left to the scheduler (BENCHMARKS.md).
         if let Some(cores) = args.scheduling.cores(role.name()) {

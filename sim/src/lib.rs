@@ -1,6 +1,10 @@
 //! The in-process loop: one scenario, one estimator, one controller, stepped tick by tick in
 //! the order of docs/timing.md#ticks-and-their-order, without any IPC. The multi-process stack must reproduce it bit for bit.
 
+pub mod trace;
+
+pub use trace::{run_traced, TickSink, TraceWriter};
+
 use serde::Serialize;
 use slipstream_controller::{
     AntiLock, Caution, ControllerConfig, ControllerError, ControllerEvent, ControllerProfile,
@@ -130,6 +134,55 @@ pub struct RunSummary {
 }
 
 /// Accumulates a [`RunSummary`] from tick records: shared by the in-process loop and the stack.
+impl RunSummary {
+    /// The summary as `sim` and `run` print it for a person.
+    pub fn text(&self, config: &RunConfig) -> String {
+        let s = self;
+        let scenario = &config.scenario;
+        let outcome = if s.stopped {
+            format!("slowed to {} m/s", scenario.stop_speed_mps)
+        } else {
+            format!("time limit of {} s reached", scenario.time_limit_s)
+        };
+        let mut text = format!(
+            "scenario     {} — {}\n\
+             estimator    {} ({} loop, controller `{}`, seed {})\n\
+             outcome      {outcome}{}\n\
+             distance     {:.1} m\n\
+             time         {:.3} s ({} ticks)\n\
+             λ* RMSE      {:.4}\n",
+            s.scenario,
+            scenario.description,
+            s.estimator,
+            s.loop_mode,
+            s.controller,
+            s.seed,
+            if s.wheel_locked {
+                format!(", the wheel locked for {} ms", s.locked_ticks)
+            } else {
+                String::new()
+            },
+            s.stop_distance_m,
+            s.stop_time_s,
+            s.ticks,
+            s.rmse,
+        );
+        if s.releases > 0 {
+            text += &format!(
+                "anti-lock    {} releases, the longest lock {} ms\n",
+                s.releases, s.longest_lock_ticks
+            );
+        }
+        if s.fallback_ticks > 0 {
+            text += &format!(
+                "fallback     {} ticks on the conservative set point\n",
+                s.fallback_ticks
+            );
+        }
+        text
+    }
+}
+
 #[derive(Debug, Clone, Default)]
 pub struct SummaryBuilder {
     ticks: u64,

@@ -1,10 +1,17 @@
 //! `--trace`: every tick as a CSV row, for a quick look in a spreadsheet or a plot script. The
-//! same file for `sim` (in-process) and `run` (the stack's observer hands each tick over).
+//! same file for `sim` (in-process) and `run` (the stack's observer hands each tick over, as a
+//! [`TickSink`]).
 
-use anyhow::{Context, Result};
-use slipstream_sim::{RunConfig, RunSummary, SimError, TickRecord};
+use crate::{RunConfig, RunSummary, SimError, TickRecord};
 use std::io::{BufWriter, Write};
 use std::path::Path;
+
+/// Where complete ticks go, in order (the launcher's observer hands each one over).
+pub trait TickSink: Send {
+    fn tick(&mut self, record: &TickRecord) -> std::io::Result<()>;
+    /// After the last tick.
+    fn finish(&mut self) -> std::io::Result<()>;
+}
 
 /// Header of the per-tick CSV trace.
 const TRACE_HEADER: &str = "t_s,position_m,speed_mps,slip,friction,optimal_slip,surface,\
@@ -42,17 +49,14 @@ pub struct TraceWriter {
 
 impl TraceWriter {
     /// Creates `path` and writes the header.
-    pub fn create(path: &Path) -> Result<Self> {
-        let file = std::fs::File::create(path)
-            .with_context(|| format!("cannot create trace file {}", path.display()))?;
-        let mut out = BufWriter::new(file);
-        writeln!(out, "{TRACE_HEADER}")
-            .with_context(|| format!("cannot write trace file {}", path.display()))?;
+    pub fn create(path: &Path) -> std::io::Result<Self> {
+        let mut out = BufWriter::new(std::fs::File::create(path)?);
+        writeln!(out, "{TRACE_HEADER}")?;
         Ok(Self { out })
     }
 }
 
-impl slipstream_services::TickSink for TraceWriter {
+impl TickSink for TraceWriter {
     fn tick(&mut self, record: &TickRecord) -> std::io::Result<()> {
         write_trace_row(&mut self.out, record)
     }
@@ -62,18 +66,20 @@ impl slipstream_services::TickSink for TraceWriter {
     }
 }
 
-/// Runs the scenario in-process and writes the trace.
-pub fn run_traced(config: &RunConfig, path: &Path) -> Result<Result<RunSummary, SimError>> {
-    use slipstream_services::TickSink;
+/// Runs the scenario in-process and writes the trace; the outer error is the file's.
+pub fn run_traced(
+    config: &RunConfig,
+    path: &Path,
+) -> std::io::Result<Result<RunSummary, SimError>> {
     let mut trace = TraceWriter::create(path)?;
     let mut failure = None;
-    let summary = slipstream_sim::run_with(config, |r| {
+    let summary = crate::run_with(config, |r| {
         if failure.is_none() {
             failure = trace.tick(r).err();
         }
     });
     if let Some(err) = failure.or_else(|| trace.finish().err()) {
-        return Err(err).with_context(|| format!("cannot write trace file {}", path.display()));
+        return Err(err);
     }
     Ok(summary)
 }
