@@ -472,21 +472,12 @@ fn live_summary(
 
 /// Launches the run and returns its summary once the plant has stopped. A run that was
 /// interrupted or lost a service fails with a [`LaunchError`] (in the error's chain).
-pub fn launch(spec: &RunSpec, options: LaunchOptions) -> Result<StackSummary> {
+pub fn launch(spec: &RunSpec, mut options: LaunchOptions) -> Result<StackSummary> {
     ipc::quiet();
     let config = spec.run_config()?;
     // Surface a broken configuration here rather than as a dying service.
     config.estimator.build(config.scenario.vehicle)?;
-    let binaries: Vec<PathBuf> = SERVICES
-        .into_iter()
-        .map(service_binary)
-        .collect::<Result<_>>()?;
-    let recorder_binary = options
-        .record
-        .as_ref()
-        .map(|_| service_binary(Role::Recorder))
-        .transpose()?;
-    let live_binary = options.live.as_ref().map(check_live).transpose()?;
+    let binaries = Binaries::find(&options)?;
     ipc::cleanup_dead_nodes();
 
     let start_epoch_ns = std::time::SystemTime::now()
@@ -495,61 +486,26 @@ pub fn launch(spec: &RunSpec, options: LaunchOptions) -> Result<StackSummary> {
         .as_nanos() as u64;
     let namespace = new_namespace(start_epoch_ns);
     let supervisor = Stack::new(&namespace, "launcher")?;
-
     let done = Arc::new(AtomicBool::new(false));
-    let (ready_tx, ready_rx) = mpsc::channel();
-    let observer = {
-        let (namespace, done, sink) = (namespace.clone(), done.clone(), options.sink);
-        let placement = (
-            options.mode,
-            options.scheduling.cores("observers").map(<[usize]>::to_vec),
-        );
-        std::thread::Builder::new()
-            .name("observer".into())
-            .spawn(move || observe(namespace, ready_tx, done, sink, placement))?
-    };
-    ready_rx.recv().context("observer thread")??;
+    let observer = start_observer(&namespace, &done, &mut options)?;
 
+    let mut children: Vec<(Role, Child)> = Vec::new();
+    let live_out = start_observing_processes(
+        (spec, &config),
+        &options,
+        &binaries,
+        (&namespace, start_epoch_ns),
+        &mut children,
+    )?;
     // The launcher's observer and the recorder (the live view subscribes only while a client
     // watches, so the plant does not wait for it).
     let observers = 1 + usize::from(options.record.is_some());
-    let mut children: Vec<(Role, Child)> = Vec::new();
-    if let (Some(out), Some(binary)) = (&options.record, &recorder_binary) {
-        let manifest = Manifest::new(
-            spec,
-            &config,
-            options.mode,
-            &options.scheduling,
-            start_epoch_ns,
-        );
-        children.push((
-            Role::Recorder,
-            spawn_recorder(binary, out, &namespace, &manifest)?,
-        ));
-    }
-    let mut live_out = None;
-    if let (Some(live), Some(binary)) = (&options.live, &live_binary) {
-        match spawn_live(binary, live, (&namespace, options.mode), start_epoch_ns) {
-            Ok((child, out)) => {
-                let url = live.address.url();
-                eprintln!(
-                    "live view on {url}: in Foxglove, Open connection → Foxglove WebSocket → {url}"
-                );
-                children.push((Role::Live, child));
-                live_out = Some(out);
-            }
-            Err(e) => {
-                stop_all(&mut children);
-                return Err(e);
-            }
-        }
-    }
     spawn_services(
         spec,
         (options.mode, options.overrun, &options.scheduling),
         &namespace,
         observers,
-        &binaries,
+        &binaries.services,
         &mut children,
     )?;
 
@@ -561,21 +517,7 @@ pub fn launch(spec: &RunSpec, options: LaunchOptions) -> Result<StackSummary> {
     } else {
         0
     };
-    // The services first, then the observers, which drain what they published and finish.
-    let mut take = |role| {
-        children
-            .iter()
-            .position(|(r, _)| *r == role)
-            .map(|i| children.remove(i))
-    };
-    let (recorder, bridge) = (take(Role::Recorder), take(Role::Live));
-    stop_all(&mut children);
-    let recorded = recorder.map(finish_recording);
-    let live_report = bridge.zip(live_out).map(finish_live);
-    done.store(true, Ordering::Release);
-    let observed = observer
-        .join()
-        .map_err(|_| anyhow!("the observer thread panicked"))?;
+    let (recorded, live_report, observed) = finish_all(children, live_out, &done, observer)?;
     cleaned += remove_dead_nodes();
     if let Err(e) = outcome {
         let e = anyhow::Error::from(e);
@@ -607,6 +549,122 @@ pub fn launch(spec: &RunSpec, options: LaunchOptions) -> Result<StackSummary> {
         summary.live = Some(live_summary(live, report, live_died));
     }
     Ok(summary)
+}
+
+/// The binaries a run starts, found before anything starts.
+struct Binaries {
+    services: Vec<PathBuf>,
+    recorder: Option<PathBuf>,
+    live: Option<PathBuf>,
+}
+
+impl Binaries {
+    fn find(options: &LaunchOptions) -> Result<Self> {
+        Ok(Self {
+            services: SERVICES
+                .into_iter()
+                .map(service_binary)
+                .collect::<Result<_>>()?,
+            recorder: options
+                .record
+                .as_ref()
+                .map(|_| service_binary(Role::Recorder))
+                .transpose()?,
+            live: options.live.as_ref().map(check_live).transpose()?,
+        })
+    }
+}
+
+/// The launcher's observer thread, subscribed to every channel before anything is published
+/// (it takes the options' tick sink).
+fn start_observer(
+    namespace: &str,
+    done: &Arc<AtomicBool>,
+    options: &mut LaunchOptions,
+) -> Result<std::thread::JoinHandle<Result<Observed>>> {
+    let (ready_tx, ready_rx) = mpsc::channel();
+    let (namespace, done, sink) = (namespace.to_owned(), done.clone(), options.sink.take());
+    let placement = (
+        options.mode,
+        options.scheduling.cores("observers").map(<[usize]>::to_vec),
+    );
+    let observer = std::thread::Builder::new()
+        .name("observer".into())
+        .spawn(move || observe(namespace, ready_tx, done, sink, placement))?;
+    ready_rx.recv().context("observer thread")??;
+    Ok(observer)
+}
+
+/// The recorder (handed the manifest) and the live bridge, where the options ask for them;
+/// the bridge's stdout, for its report at the end.
+fn start_observing_processes(
+    (spec, config): (&RunSpec, &RunConfig),
+    options: &LaunchOptions,
+    binaries: &Binaries,
+    (namespace, start_epoch_ns): (&str, u64),
+    children: &mut Vec<(Role, Child)>,
+) -> Result<Option<std::io::BufReader<std::process::ChildStdout>>> {
+    if let (Some(out), Some(binary)) = (&options.record, &binaries.recorder) {
+        let manifest = Manifest::new(
+            spec,
+            config,
+            options.mode,
+            &options.scheduling,
+            start_epoch_ns,
+        );
+        children.push((
+            Role::Recorder,
+            spawn_recorder(binary, out, namespace, &manifest)?,
+        ));
+    }
+    let (Some(live), Some(binary)) = (&options.live, &binaries.live) else {
+        return Ok(None);
+    };
+    match spawn_live(binary, live, (namespace, options.mode), start_epoch_ns) {
+        Ok((child, out)) => {
+            let url = live.address.url();
+            eprintln!(
+                "live view on {url}: in Foxglove, Open connection → Foxglove WebSocket → {url}"
+            );
+            children.push((Role::Live, child));
+            Ok(Some(out))
+        }
+        Err(e) => {
+            stop_all(children);
+            Err(e)
+        }
+    }
+}
+
+/// What the recorder, the live bridge and the observer report at the end.
+type Finished = (
+    Option<Result<BTreeMap<String, u64>>>,
+    Option<Result<LiveReport>>,
+    Result<Observed>,
+);
+
+/// Stops the services first, then the observers, which drain what they published and finish.
+fn finish_all(
+    mut children: Vec<(Role, Child)>,
+    live_out: Option<std::io::BufReader<std::process::ChildStdout>>,
+    done: &AtomicBool,
+    observer: std::thread::JoinHandle<Result<Observed>>,
+) -> Result<Finished> {
+    let mut take = |role| {
+        children
+            .iter()
+            .position(|(r, _)| *r == role)
+            .map(|i| children.remove(i))
+    };
+    let (recorder, bridge) = (take(Role::Recorder), take(Role::Live));
+    stop_all(&mut children);
+    let recorded = recorder.map(finish_recording);
+    let live_report = bridge.zip(live_out).map(finish_live);
+    done.store(true, Ordering::Release);
+    let observed = observer
+        .join()
+        .map_err(|_| anyhow!("the observer thread panicked"))?;
+    Ok((recorded, live_report, observed))
 }
 
 /// Asks an observer process to finish (SIGTERM), waiting up to 20 s for it to drain.

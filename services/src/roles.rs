@@ -295,31 +295,16 @@ pub fn plant(args: &ServiceArgs) -> Result<()> {
 
         let mut status = plant.advance(torque_nm);
         if realtime && status == PlantStatus::Running {
-            if let Some(late) = clock.wait_for(k + 1) {
-                let passed = match args.overrun {
-                    Overrun::Skip => late.as_nanos() as u64 / TICK_NS,
-                    Overrun::Stretch => 0,
-                };
-                // The skipped ticks' time passed with the command held: integrate it (up to
-                // the end of the run, if it comes first).
-                let mut skipped = 0;
-                while skipped < passed && status == PlantStatus::Running {
-                    status = plant.advance(torque_nm);
-                    skipped += 1;
-                }
-                clock.overran(k + 1 + skipped, args.overrun);
+            let overran = catch_up(
+                &mut clock,
+                &mut plant,
+                (k, torque_nm),
+                args.overrun,
+                &ports.logs,
+            );
+            if let Some((late, skipped, after)) = overran {
                 after_overrun = (late, skipped);
-                let text = format_args!(
-                    "tick {}: started {:.1} ms late (overrun {}); {}",
-                    k + 1,
-                    late.as_secs_f64() * 1e3,
-                    clock.overruns,
-                    match args.overrun {
-                        Overrun::Skip => "skipped the ticks whose time had passed",
-                        Overrun::Stretch => "tick clock restarted",
-                    }
-                );
-                log(&ports.logs, k + 1, LogLevel::Warn, Role::Plant, text);
+                status = after;
             }
         }
         if status != PlantStatus::Running {
@@ -346,6 +331,43 @@ pub fn plant(args: &ServiceArgs) -> Result<()> {
             return Err(Terminated.into());
         }
     }
+}
+
+/// Realtime: waits for the start of tick k + 1. After an overrun the ticks whose time has
+/// passed are integrated with `torque_nm` held (`skip`) or the clock restarts (`stretch`), and
+/// it is logged; then (how late, ticks skipped, the plant's status after them).
+fn catch_up(
+    clock: &mut TickClock,
+    plant: &mut Plant,
+    (k, torque_nm): (u64, f64),
+    overrun: Overrun,
+    logs: &Pub<Log>,
+) -> Option<(Duration, u64, PlantStatus)> {
+    let late = clock.wait_for(k + 1)?;
+    let passed = match overrun {
+        Overrun::Skip => late.as_nanos() as u64 / TICK_NS,
+        Overrun::Stretch => 0,
+    };
+    // The skipped ticks' time passed with the command held: integrate it (up to the end of
+    // the run, if it comes first).
+    let (mut skipped, mut status) = (0, PlantStatus::Running);
+    while skipped < passed && status == PlantStatus::Running {
+        status = plant.advance(torque_nm);
+        skipped += 1;
+    }
+    clock.overran(k + 1 + skipped, overrun);
+    let text = format_args!(
+        "tick {}: started {:.1} ms late (overrun {}); {}",
+        k + 1,
+        late.as_secs_f64() * 1e3,
+        clock.overruns,
+        match overrun {
+            Overrun::Skip => "skipped the ticks whose time had passed",
+            Overrun::Stretch => "tick clock restarted",
+        }
+    );
+    log(logs, k + 1, LogLevel::Warn, Role::Plant, text);
+    Some((late, skipped, status))
 }
 
 /// The realtime plant's tick clock: tick k starts at `anchor + (k − anchor_tick) · 1 ms`.
