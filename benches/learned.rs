@@ -11,7 +11,7 @@ use std::time::Instant;
 
 fn percentiles(mut ns: Vec<u64>) -> (u64, u64) {
     ns.sort_unstable();
-    let at = |p: f64| ns[((ns.len() - 1) as f64 * p).round() as usize];
+    let at = |p: f64| slipstream_stats::quantile_u64(&ns, p).round() as u64;
     (at(0.5), at(0.99))
 }
 

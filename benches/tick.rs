@@ -15,8 +15,9 @@ use slipstream_sim::RunConfig;
 use std::hint::black_box;
 use std::time::Instant;
 
+/// The project's quantile (`slipstream_stats`), in whole ns.
 fn percentile(sorted: &[u64], p: f64) -> u64 {
-    sorted[((sorted.len() - 1) as f64 * p).round() as usize]
+    slipstream_stats::quantile_u64(sorted, p).round() as u64
 }
 
 /// One full run with every tick timed; returns (per-tick ns sorted, total ns, ticks).
