@@ -1,10 +1,11 @@
 //! Cost of one estimate of the learned variants (`cargo bench --bench learned`): the real-time
 //! kernels beside a general framework's dense batch of 100 MC-dropout passes, in one run.
 
-use candle_core::{Device, Tensor};
 use slipstream_estimator::learned::{
     self, dense_mc_dropout, McDropout, ModelSource, NetworkKind, INPUT,
 };
+use slipstream_train::candle_core::{self, Device, Tensor};
+use slipstream_train::candle_nn;
 use slipstream_train::DatasetConfig;
 use std::hint::black_box;
 use std::time::Instant;

@@ -45,6 +45,28 @@ fn default_binaries_link_no_candle() {
             "{package} links candle-core"
         );
     }
+    // Nor do the tests and benches without the feature (`cargo bench --bench ipc` builds
+    // without candle): what compares against it reaches it through the training crate.
+    let dev = Command::new(env!("CARGO"))
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .args([
+            "tree",
+            "--offline",
+            "--locked",
+            "-e",
+            "normal,dev",
+            "-p",
+            "slipstream",
+        ])
+        .args(["--prefix", "none", "--format", "{p}"])
+        .output()
+        .expect("cargo tree runs");
+    assert!(dev.status.success());
+    let dev = String::from_utf8_lossy(&dev.stdout);
+    assert!(
+        !dev.contains("candle-core"),
+        "the dev-dependencies link candle"
+    );
     // The feature does bring it, so the check above looks where candle would be.
     assert!(tree("slipstream", &["--features", "train"])
         .iter()

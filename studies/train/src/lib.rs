@@ -4,6 +4,10 @@
 //! Only the `slipstream train` command links this crate; the estimator loads the weights it
 //! writes with its own kernel and never links the ML framework.
 
+/// The ML framework training runs on, for benchmarks that compare against it (they reach it
+/// through this crate, behind the `train` feature, so the other benches build without it).
+pub use {candle_core, candle_nn};
+
 pub mod closed_loop;
 pub mod dataset;
 mod report;
