@@ -182,6 +182,82 @@ fn percentile(sorted: &[u64], p: f64) -> f64 {
     slipstream_stats::quantile_u64(sorted, p) / 1000.0
 }
 
+impl StackSummary {
+    /// The summary as `slipstream run` prints it for a person: `sim`'s, then the stack's
+    /// timing, misses and overruns (under the `overrun` policy), recording and live view.
+    pub fn text(&self, config: &RunConfig, overrun: Overrun) -> String {
+        let summary = self;
+        let mut text = summary.run.text(config);
+        let l = summary.loop_latency_us;
+        text += &format!(
+            "stack        {} mode, loop latency p50 {:.1} µs, p99 {:.1} µs, max {:.1} µs, {} deadline misses\n",
+            summary.mode.name(), l.p50, l.p99, l.max, summary.deadline_misses
+        );
+        if summary.deadline_misses > 0 {
+            let c = summary.miss_causes;
+            text += &format!(
+                "misses       {}: {} after overruns, {} compute (estimator + controller > {} µs), {} waited for a core (> {} µs), {} during host steal, {} unexplained\n",
+                c.total(),
+                c.after_overrun,
+                c.compute,
+                crate::COMPUTE_BUDGET_NS / 1000,
+                c.waited_for_core,
+                crate::WAIT_BUDGET_NS / 1000,
+                c.steal,
+                c.unexplained
+            );
+        }
+        if summary.overruns > 0 {
+            let longest = summary
+                .overrun_events
+                .iter()
+                .map(|o| o.late_ms)
+                .fold(0.0, f64::max);
+            let caused: u64 = summary.overrun_events.iter().map(|o| o.misses_after).sum();
+            text += &format!(
+                "overruns     {} (policy {}), longest {longest:.1} ms, {caused} of the misses in the 10 ticks after one\n",
+                summary.overruns,
+                overrun.name()
+            );
+        }
+        if let (Some(path), Some(recorded)) = (&summary.recording, &summary.recorded) {
+            let total: u64 = recorded.values().sum();
+            let complete = summary
+                .published
+                .iter()
+                .all(|(t, n)| recorded.get(t) == Some(n));
+            text += &format!(
+                "recording    {path}: {total} messages, {}\n",
+                if complete {
+                    "every published sample recorded"
+                } else {
+                    "INCOMPLETE (see the warnings above)"
+                }
+            );
+        }
+        if let Some(live) = &summary.live {
+            let sum = |m: &std::collections::BTreeMap<String, u64>| m.values().sum::<u64>();
+            text += &format!(
+                "live view    {}: {} client connection(s), at most {} at once; {} samples forwarded at ≤ {} Hz a topic, {} not received; bridge CPU {:.2} s ({:.1} % of a core){}\n",
+                live.url,
+                live.report.connections,
+                live.report.peak_clients,
+                sum(&live.report.forwarded),
+                live.rate_hz,
+                sum(&live.report.lost),
+                live.report.cpu_s,
+                100.0 * live.cpu_share,
+                match (&live.died, live.report.outbox_overflows) {
+                    (Some(d), _) => format!("; {d}, the run went on without it"),
+                    (None, 0) => String::new(),
+                    (None, _) => "; a client fell behind and the server dropped its oldest messages".to_owned(),
+                },
+            );
+        }
+        text
+    }
+}
+
 /// Sends SIGTERM to every child still running, then SIGKILL to those that outlive `GRACE`.
 fn stop_all(children: &mut [(Role, Child)]) {
     for (_, child) in children.iter_mut() {

@@ -168,10 +168,16 @@ impl RunSummary {
             s.rmse,
         );
         if s.releases > 0 {
-            text += &format!(
-                "anti-lock    {} releases, the longest lock {} ms\n",
-                s.releases, s.longest_lock_ticks
-            );
+            let releases = if s.releases == 1 {
+                "release"
+            } else {
+                "releases"
+            };
+            let lock = match s.longest_lock_ticks {
+                0 => "the wheel never locked".to_owned(),
+                ms => format!("the longest lock {ms} ms"),
+            };
+            text += &format!("anti-lock    {} {releases}, {lock}\n", s.releases);
         }
         if s.fallback_ticks > 0 {
             text += &format!(
