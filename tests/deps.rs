@@ -7,11 +7,11 @@
 
 use std::process::Command;
 
-/// Crate names, one per line of `cargo tree -e normal` with `args` (default features).
-fn cargo_tree(args: &[&str]) -> Vec<String> {
+/// Crate names, one per line of `cargo tree -e EDGES` with `args` (default features).
+fn cargo_tree(edges: &str, args: &[&str]) -> Vec<String> {
     let out = Command::new(env!("CARGO"))
         .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .args(["tree", "--offline", "--locked", "-e", "normal"])
+        .args(["tree", "--offline", "--locked", "-e", edges])
         .args(["--prefix", "none", "--format", "{p}"])
         .args(args)
         .output()
@@ -30,7 +30,7 @@ fn cargo_tree(args: &[&str]) -> Vec<String> {
 
 /// `package`'s normal dependencies with its default features (and `extra` arguments).
 fn tree(package: &str, extra: &[&str]) -> Vec<String> {
-    cargo_tree(&[&["-p", package], extra].concat())
+    cargo_tree("normal", &[&["-p", package], extra].concat())
 }
 
 fn links(package: &str, dependency: &str) -> bool {
@@ -47,24 +47,9 @@ fn default_binaries_link_no_candle() {
     }
     // Nor do the tests and benches without the feature (`cargo bench --bench ipc` builds
     // without candle): what compares against it reaches it through the training crate.
-    let dev = Command::new(env!("CARGO"))
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .args([
-            "tree",
-            "--offline",
-            "--locked",
-            "-e",
-            "normal,dev",
-            "-p",
-            "slipstream",
-        ])
-        .args(["--prefix", "none", "--format", "{p}"])
-        .output()
-        .expect("cargo tree runs");
-    assert!(dev.status.success());
-    let dev = String::from_utf8_lossy(&dev.stdout);
+    let dev = cargo_tree("normal,dev", &["-p", "slipstream"]);
     assert!(
-        !dev.contains("candle-core"),
+        !dev.iter().any(|c| c == "candle-core"),
         "the dev-dependencies link candle"
     );
     // The feature does bring it, so the check above looks where candle would be.
@@ -125,10 +110,11 @@ fn estimator_and_controller_link_no_simulator() {
 
 #[test]
 fn only_the_ipc_layer_names_iceoryx2() {
-    let dependents: Vec<String> = cargo_tree(&["--workspace", "-i", "iceoryx2", "--depth", "1"])
-        .into_iter()
-        .filter(|c| c != "iceoryx2")
-        .collect();
+    let dependents: Vec<String> =
+        cargo_tree("normal", &["--workspace", "-i", "iceoryx2", "--depth", "1"])
+            .into_iter()
+            .filter(|c| c != "iceoryx2")
+            .collect();
     assert!(!dependents.is_empty());
     for crate_name in &dependents {
         assert!(

@@ -231,6 +231,17 @@ pub enum ControllerEvent {
     },
 }
 
+/// What the anti-lock guard asks of the PI at a tick.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Guard {
+    /// Let it track.
+    Track,
+    /// The brake off while the wheel spins back up.
+    BrakeOff,
+    /// Track again, starting from this torque [N·m].
+    ResumeFrom(f64),
+}
+
 /// The anti-lock guard's state.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 struct Release {
@@ -382,20 +393,20 @@ impl SlipController {
         }
     }
 
-    /// The anti-lock guard for this tick: the torque to demand while it holds the brake off
-    /// (`None` while it lets the PI track), and the event if it released or resumed.
+    /// The anti-lock guard for this tick: what it asks of the PI, and the event if it released
+    /// or resumed.
     fn anti_lock(
         &mut self,
         measurement: &Measurement,
         slip: Option<f64>,
         set_point: f64,
         requested: bool,
-    ) -> (Option<f64>, Option<ControllerEvent>) {
+    ) -> (Guard, Option<ControllerEvent>) {
         let (Some(guard), Some(slip), LoopMode::Closed) =
             (self.config.anti_lock, slip, self.config.mode)
         else {
             self.last = None;
-            return (None, None);
+            return (Guard::Track, None);
         };
         let omega = measurement.wheel_speed_radps;
         let (slip_rate, omega_rate) = match self.last {
@@ -415,14 +426,16 @@ impl SlipController {
                 let ticks = release.ticks;
                 self.release = None;
                 let resume_nm = guard.resume_share * friction_nm;
-                return (
-                    resume_nm.is_finite().then_some(-resume_nm),
-                    Some(ControllerEvent::Resumed { ticks }),
-                );
+                let next = if resume_nm.is_finite() {
+                    Guard::ResumeFrom(resume_nm)
+                } else {
+                    Guard::Track
+                };
+                return (next, Some(ControllerEvent::Resumed { ticks }));
             }
             // The tyre's force is set by its slip, not by the brake: with the brake off the
             // wheel spins up fastest and gets back to a slip that grips soonest.
-            return (Some(0.0), None);
+            return (Guard::BrakeOff, None);
         }
         let cause = if requested {
             Some(ReleaseCause::Requested)
@@ -437,11 +450,14 @@ impl SlipController {
             None
         };
         let Some(cause) = cause else {
-            return (None, None);
+            return (Guard::Track, None);
         };
         self.release = Some(Release { ticks: 0 });
         self.releases += 1;
-        (Some(0.0), Some(ControllerEvent::Released { cause, slip }))
+        (
+            Guard::BrakeOff,
+            Some(ControllerEvent::Released { cause, slip }),
+        )
     }
 
     /// The slip error and the torque demanded: the PI law with back-calculation anti-windup
@@ -494,22 +510,22 @@ impl SlipController {
         let (held, guard_event) = self.anti_lock(measurement, measured, set_point, requested);
 
         let p = self.config.profile;
+        // The integrator that makes the PI's output `torque_nm` at this error (bumpless).
+        let error = set_point - slip;
+        let integrator_for =
+            |torque_nm: f64| torque_nm / self.config.max_torque_nm - p.output_offset - p.kp * error;
         let (slip_error, demand_nm) = match held {
             // Released: the brake off, the integrator following so the PI could take over.
-            Some(demand_nm) if demand_nm >= 0.0 => {
-                let error = set_point - slip;
-                self.integrator =
-                    demand_nm / self.config.max_torque_nm - p.output_offset - p.kp * error;
-                (error, demand_nm)
+            Guard::BrakeOff => {
+                self.integrator = integrator_for(0.0);
+                (error, 0.0)
             }
-            // Resumed: the PI starts from the torque the guard hands it (a negative value).
-            Some(resume) => {
-                let error = set_point - slip;
-                self.integrator =
-                    -resume / self.config.max_torque_nm - p.output_offset - p.kp * error;
+            // Resumed: the PI starts from the torque the guard hands it.
+            Guard::ResumeFrom(torque_nm) => {
+                self.integrator = integrator_for(torque_nm);
                 self.regulate(set_point, measured)
             }
-            None => self.regulate(set_point, measured),
+            Guard::Track => self.regulate(set_point, measured),
         };
         self.torque_nm += self.actuator_alpha * (demand_nm - self.torque_nm);
 
@@ -535,7 +551,7 @@ impl SlipController {
                 run_delay_ns: 0,
                 fallback: u32::from(fallback_active),
                 open_loop: u32::from(self.config.mode == LoopMode::Open),
-                releasing: u32::from(held.is_some_and(|d| d >= 0.0)),
+                releasing: u32::from(held == Guard::BrakeOff),
                 releases: self.releases,
             },
             event: if self.config.mode == LoopMode::Closed {
