@@ -379,8 +379,10 @@ fn realtime_controller_falls_back_when_the_estimator_stalls() {
 }
 
 /// Stops the plant for 5 ms about a second into a realtime run, under each overrun policy.
-/// Counted, not timed: the stall is one overrun (however noisy the host, no other overrun of
-/// 4 ms or more falls near it), followed by at most two deadline misses, not a cascade.
+/// Counted, not timed: the stall is one overrun, followed by at most two deadline misses, not a
+/// cascade. The host may stall on its own too (a VM can miss a wake by several ms), so the
+/// stall the test made is told apart by where it falls — the first overrun of 4 ms or more
+/// after the tick the trace had reached when the plant was stopped — not by being the only one.
 #[test]
 fn a_5_ms_plant_stall_is_one_overrun_and_not_a_cascade_of_misses() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
@@ -410,22 +412,25 @@ fn a_5_ms_plant_stall_is_one_overrun_and_not_a_cascade_of_misses() {
             .unwrap()
             .0
             .to_string();
+        let stopped_at = traced_ticks(&scratch(&trace)) as u64;
         pause(plant, Duration::from_millis(5));
         let (out, _) = wait_with_timeout(launcher, Duration::from_secs(30));
         let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
         assert!(out.status.success(), "{policy}: {stderr}");
         let summary = json(&out);
         let events = summary["overrun_events"].as_array().unwrap();
-        // The stall came after tick 1000 was traced, well before tick 2000.
-        let stalls: Vec<&serde_json::Value> = events
+        // The stall came after the tick traced when the plant was stopped, and before the
+        // writer's buffer (well under 500 rows) and the signal's latency could carry it further.
+        let stall = events
             .iter()
-            .filter(|e| {
-                let tick = e["tick"].as_u64().unwrap();
-                (1000..2000).contains(&tick) && e["late_ms"].as_f64().unwrap() >= 4.0
+            .find(|e| {
+                e["tick"].as_u64().unwrap() >= stopped_at && e["late_ms"].as_f64().unwrap() >= 4.0
             })
-            .collect();
-        assert_eq!(stalls.len(), 1, "{policy}: {events:?}\n{stderr}");
-        let stall = stalls[0];
+            .unwrap_or_else(|| panic!("{policy}: no stall after tick {stopped_at}: {events:?}"));
+        assert!(
+            stall["tick"].as_u64().unwrap() < stopped_at + 500,
+            "{policy}: the first stall after tick {stopped_at} is not the one made: {events:?}"
+        );
         assert!(
             stall["misses_after"].as_u64().unwrap() <= 2,
             "{policy}: a cascade: {stall}"

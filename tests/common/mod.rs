@@ -158,9 +158,7 @@ pub fn wait_for_services(child: &Child) -> Vec<(u32, String)> {
 pub fn wait_for_ticks(path: &Path, ticks: usize) {
     let until = Instant::now() + Duration::from_secs(60);
     loop {
-        let rows = std::fs::read(path)
-            .map(|b| b.iter().filter(|c| **c == b'\n').count().saturating_sub(1))
-            .unwrap_or(0);
+        let rows = traced_ticks(path);
         if rows >= ticks {
             return;
         }
@@ -171,6 +169,14 @@ pub fn wait_for_ticks(path: &Path, ticks: usize) {
         );
         std::thread::sleep(Duration::from_millis(5));
     }
+}
+
+/// How many tick rows the trace at `path` holds so far (the writer buffers, so the run itself
+/// is up to a buffer's worth of rows ahead of this).
+pub fn traced_ticks(path: &Path) -> usize {
+    std::fs::read(path)
+        .map(|b| b.iter().filter(|c| **c == b'\n').count().saturating_sub(1))
+        .unwrap_or(0)
 }
 
 /// Waits for `child` up to `limit`, reading its stdout and stderr all the while (a child that
