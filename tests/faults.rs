@@ -10,7 +10,7 @@ use common::*;
 
 use std::collections::BTreeMap;
 use std::path::Path;
-use std::process::{Command, Stdio};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 const PROCESSES: [&str; 4] = [
@@ -79,10 +79,9 @@ fn inject(dir: &Path, mode: &str, victim: &str, fault: Fault, at_tick: usize) ->
     let file = dir.join(format!("{mode}-{victim}-{fault:?}.mcap"));
     let trace = dir.join(format!("{mode}-{victim}-{fault:?}.csv"));
     let before = iceoryx_files();
-    let launcher = Command::new(env!("CARGO_BIN_EXE_slipstream"))
-        .current_dir(dir)
-        .args([
-            "run",
+    let stack = Launched::start(
+        dir,
+        &[
             "--scenario",
             scenario,
             "--estimator",
@@ -90,23 +89,13 @@ fn inject(dir: &Path, mode: &str, victim: &str, fault: Fault, at_tick: usize) ->
             "--mode",
             mode,
             "--json",
-            "--trace",
-        ])
-        .arg(&trace)
-        .arg("--out")
-        .arg(&file)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let _guard = Guard(launcher.id());
-    let services = wait_for_services(&launcher);
-    wait_for_ticks(&trace, at_tick);
-    let pid = services
-        .iter()
-        .find(|(_, n)| n == victim)
-        .unwrap_or_else(|| panic!("{what}: no {victim} in {services:?}"))
-        .0;
+            "--out",
+            file.to_str().unwrap(),
+        ],
+        trace.file_name().unwrap().to_str().unwrap(),
+    );
+    stack.wait_for_ticks(at_tick);
+    let pid = stack.pid(victim);
     let injected = Instant::now();
     match fault {
         Fault::Kill => signal(pid, "-KILL"),
@@ -115,7 +104,7 @@ fn inject(dir: &Path, mode: &str, victim: &str, fault: Fault, at_tick: usize) ->
             pause(pid, Duration::from_millis(50));
         }
     }
-    let (out, _) = wait_with_timeout(launcher, Duration::from_secs(90));
+    let (out, _) = stack.wait(Duration::from_secs(90));
     let stopped_after = injected.elapsed();
     println!("{what}: ended {stopped_after:?} after the fault");
     let stderr = String::from_utf8_lossy(&out.stderr);

@@ -6,7 +6,7 @@ use common::*;
 
 use std::os::unix::fs::{MetadataExt, PermissionsExt};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::process::Command;
 use std::time::Duration;
 
 /// Every file and folder under `dir` whose name passes `keep`.
@@ -27,26 +27,19 @@ fn entries(dir: &Path, keep: &dyn Fn(&str) -> bool, out: &mut Vec<PathBuf>) {
 fn a_runs_shared_memory_is_its_users_alone() {
     let dir = std::env::temp_dir().join(format!("slipstream-perm-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    let launcher = Command::new(env!("CARGO_BIN_EXE_slipstream"))
-        .current_dir(&dir)
-        .args([
-            "run",
+    let stack = Launched::start(
+        &dir,
+        &[
             "--scenario",
             "d",
             "--estimator",
             "rls",
             "--mode",
             "realtime",
-            "--trace",
-            "perm.csv",
-        ])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let _guard = Guard(launcher.id());
-    wait_for_services(&launcher);
-    wait_for_ticks(&dir.join("perm.csv"), 300);
+        ],
+        "perm.csv",
+    );
+    stack.wait_for_ticks(300);
 
     let mut files = Vec::new();
     entries(
@@ -114,6 +107,6 @@ fn a_runs_shared_memory_is_its_users_alone() {
     } else {
         eprintln!("not root or no setpriv: the other-user check is skipped");
     }
-    let (out, _) = wait_with_timeout(launcher, Duration::from_secs(60));
+    let (out, _) = stack.wait(Duration::from_secs(60));
     assert!(out.status.success());
 }

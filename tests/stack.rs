@@ -137,25 +137,19 @@ fn killing_a_service_stops_the_stack_and_the_next_run_is_clean() {
         "slipstream-controller",
         "slipstream-recorder",
     ] {
-        let launcher = slipstream()
-            .args([
-                "run",
+        let stack = Launched::start(
+            &scratch(""),
+            &[
                 "--scenario",
                 "s",
                 "--estimator",
                 "rls",
                 "--mode",
                 "realtime",
-                "--trace",
-                "killed.csv",
-            ])
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap();
-        let _guard = Guard(launcher.id());
-        let services = wait_for_services(&launcher);
-        let names: Vec<_> = services.iter().map(|(_, n)| n.as_str()).collect();
+            ],
+            "killed.csv",
+        );
+        let names: Vec<_> = stack.services.iter().map(|(_, n)| n.as_str()).collect();
         for expected in [
             "slipstream-plant",
             "slipstream-estimator",
@@ -167,11 +161,11 @@ fn killing_a_service_stops_the_stack_and_the_next_run_is_clean() {
                 "{names:?}: each service shows under its role's name"
             );
         }
-        wait_for_ticks(&scratch("killed.csv"), 300);
-        let pid = services.iter().find(|(_, n)| n == victim).unwrap().0;
+        stack.wait_for_ticks(300);
+        let pid = stack.pid(victim);
         let killed = Instant::now();
-        signal(pid, "-9");
-        let (out, _) = wait_with_timeout(launcher, Duration::from_secs(5));
+        stack.signal(victim, "-9");
+        let (out, _) = stack.wait(Duration::from_secs(5));
         let stopped_after = killed.elapsed();
         println!("{victim} killed: the stack stopped after {stopped_after:?}");
         let stderr = String::from_utf8_lossy(&out.stderr);
@@ -213,9 +207,9 @@ fn sigint_shuts_everything_down_within_a_second() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let before = iceoryx_files();
     for signal in ["-INT", "-TERM"] {
-        let launcher = slipstream()
-            .args([
-                "run",
+        let stack = Launched::start(
+            &scratch(""),
+            &[
                 "--scenario",
                 "s",
                 "--estimator",
@@ -224,23 +218,14 @@ fn sigint_shuts_everything_down_within_a_second() {
                 "realtime",
                 "--out",
                 "interrupted.mcap",
-                "--trace",
-                "interrupted.csv",
-            ])
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap();
-        let _guard = Guard(launcher.id());
-        wait_for_services(&launcher);
+            ],
+            "interrupted.csv",
+        );
         // Past the first second, which the recording must then hold.
-        wait_for_ticks(&scratch("interrupted.csv"), 1200);
+        stack.wait_for_ticks(1200);
         let sent = Instant::now();
-        Command::new("kill")
-            .args([signal, &launcher.id().to_string()])
-            .status()
-            .unwrap();
-        let (out, _) = wait_with_timeout(launcher, Duration::from_secs(5));
+        common::signal(stack.launcher_pid(), signal);
+        let (out, _) = stack.wait(Duration::from_secs(5));
         println!("{signal}: the stack stopped after {:?}", sent.elapsed());
         // The README's promise (within a second of Ctrl-C or SIGTERM); typical times are
         // in BENCHMARKS.md, "Reaction times".
@@ -332,9 +317,9 @@ fn realtime_run_keeps_simulated_time() {
 #[test]
 fn realtime_controller_falls_back_when_the_estimator_stalls() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let launcher = slipstream()
-        .args([
-            "run",
+    let stack = Launched::start(
+        &scratch(""),
+        &[
             "--scenario",
             "w",
             "--estimator",
@@ -342,24 +327,12 @@ fn realtime_controller_falls_back_when_the_estimator_stalls() {
             "--mode",
             "realtime",
             "--json",
-            "--trace",
-            "stalled-estimator.csv",
-        ])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let _guard = Guard(launcher.id());
-    let services = wait_for_services(&launcher);
-    wait_for_ticks(&scratch("stalled-estimator.csv"), 1000);
-    let estimator = services
-        .iter()
-        .find(|(_, n)| n == "slipstream-estimator")
-        .unwrap()
-        .0
-        .to_string();
-    pause(estimator, Duration::from_millis(200));
-    let (out, _) = wait_with_timeout(launcher, Duration::from_secs(30));
+        ],
+        "stalled-estimator.csv",
+    );
+    stack.wait_for_ticks(1000);
+    stack.pause("slipstream-estimator", Duration::from_millis(200));
+    let (out, _) = stack.wait(Duration::from_secs(30));
     let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
     let summary = json(&out);
     // About 200 ticks without estimates: the controller tracked its fallback set point…
@@ -387,34 +360,25 @@ fn realtime_controller_falls_back_when_the_estimator_stalls() {
 fn a_5_ms_plant_stall_is_one_overrun_and_not_a_cascade_of_misses() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     for policy in ["skip", "stretch"] {
-        let trace = format!("stalled-plant-{policy}.csv");
-        let launcher = slipstream()
-            .args([
-                "run",
+        let stack = Launched::start(
+            &scratch(""),
+            &[
                 "--scenario",
                 "d",
                 "--estimator",
                 "rls",
                 "--mode",
                 "realtime",
-            ])
-            .args(["--overrun", policy, "--json", "--trace", &trace])
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap();
-        let _guard = Guard(launcher.id());
-        let services = wait_for_services(&launcher);
-        wait_for_ticks(&scratch(&trace), 1000);
-        let plant = services
-            .iter()
-            .find(|(_, n)| n == "slipstream-plant")
-            .unwrap()
-            .0
-            .to_string();
-        let stopped_at = traced_ticks(&scratch(&trace)) as u64;
-        pause(plant, Duration::from_millis(5));
-        let (out, _) = wait_with_timeout(launcher, Duration::from_secs(30));
+                "--overrun",
+                policy,
+                "--json",
+            ],
+            &format!("stalled-plant-{policy}.csv"),
+        );
+        stack.wait_for_ticks(1000);
+        let stopped_at = stack.traced_ticks() as u64;
+        stack.pause("slipstream-plant", Duration::from_millis(5));
+        let (out, _) = stack.wait(Duration::from_secs(30));
         let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
         assert!(out.status.success(), "{policy}: {stderr}");
         let summary = json(&out);
@@ -451,9 +415,9 @@ fn a_5_ms_plant_stall_is_one_overrun_and_not_a_cascade_of_misses() {
 #[test]
 fn a_recorder_that_falls_behind_in_realtime_is_reported_loudly() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let launcher = slipstream()
-        .args([
-            "run",
+    let stack = Launched::start(
+        &scratch(""),
+        &[
             "--scenario",
             "w",
             "--estimator",
@@ -463,25 +427,13 @@ fn a_recorder_that_falls_behind_in_realtime_is_reported_loudly() {
             "--json",
             "--out",
             "behind.mcap",
-            "--trace",
-            "behind.csv",
-        ])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let _guard = Guard(launcher.id());
-    let services = wait_for_services(&launcher);
-    wait_for_ticks(&scratch("behind.csv"), 1000);
-    let recorder = services
-        .iter()
-        .find(|(_, n)| n == "slipstream-recorder")
-        .unwrap()
-        .0
-        .to_string();
+        ],
+        "behind.csv",
+    );
+    stack.wait_for_ticks(1000);
     // Stopped for longer than its 256-sample queues last at 1 kHz.
-    pause(recorder, Duration::from_millis(600));
-    let (out, _) = wait_with_timeout(launcher, Duration::from_secs(30));
+    stack.pause("slipstream-recorder", Duration::from_millis(600));
+    let (out, _) = stack.wait(Duration::from_secs(30));
     let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
     let summary = json(&out);
     // The plant did not wait for the recorder…

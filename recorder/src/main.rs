@@ -41,7 +41,7 @@ fn run(args: &Args) -> Result<[u64; 6]> {
         .context("reading the run manifest (JSON) on stdin")?;
     // In lockstep the loop keeps both cores busy: compress once the run is over. In realtime
     // keep off the loop's core.
-    let cores = manifest.scheduling.cores("observers");
+    let cores = manifest.scheduling.observer_cores();
     let compress = if manifest.mode == "lockstep" {
         if let Some(cores) = cores {
             ipc::process::pin(cores);

@@ -438,27 +438,7 @@ pub fn replay_files(
 ) -> Report {
     // rayon's own meaning of 0: one thread per core.
     let threads = options.threads;
-    // Output names: the input's stem, numbered where two inputs share one.
-    let stems: Vec<String> = files
-        .iter()
-        .map(|f| {
-            f.file_stem().map_or_else(
-                || "recording".to_owned(),
-                |s| s.to_string_lossy().into_owned(),
-            )
-        })
-        .collect();
-    let names: Vec<String> = stems
-        .iter()
-        .enumerate()
-        .map(|(i, stem)| {
-            if stems.iter().filter(|s| *s == stem).count() > 1 {
-                format!("{stem}-{}", i + 1)
-            } else {
-                stem.clone()
-            }
-        })
-        .collect();
+    let names = output_names(files);
     let pool = match rayon::ThreadPoolBuilder::new().num_threads(threads).build() {
         Ok(pool) => pool,
         Err(e) => {
@@ -504,32 +484,60 @@ pub fn replay_files(
     for (i, outcome) in results {
         let file = files[i].display().to_string();
         match outcome {
-            Ok(outcome) => {
-                report.rows.extend(outcome.rows);
-                if let Some(v) = outcome.verified {
-                    if !v.identical {
-                        report.errors.push(FileError {
-                            file: file.clone(),
-                            error: format!(
-                                "{file}: replaying `{}` does not reproduce the recorded estimates: {}",
-                                v.estimator,
-                                v.first_difference.as_deref().unwrap_or("?")
-                            ),
-                        });
-                    }
-                    report.verified.push(v);
-                }
-                report
-                    .errors
-                    .extend(outcome.errors.into_iter().map(|error| FileError {
-                        file: file.clone(),
-                        error,
-                    }));
-            }
+            Ok(outcome) => report.add(file, outcome),
             Err(error) => report.errors.push(FileError { file, error }),
         }
     }
     report
+}
+
+/// Output names: each input's stem, numbered where two inputs share one.
+fn output_names(files: &[PathBuf]) -> Vec<String> {
+    let stems: Vec<String> = files
+        .iter()
+        .map(|f| {
+            f.file_stem().map_or_else(
+                || "recording".to_owned(),
+                |s| s.to_string_lossy().into_owned(),
+            )
+        })
+        .collect();
+    stems
+        .iter()
+        .enumerate()
+        .map(|(i, stem)| {
+            if stems.iter().filter(|s| *s == stem).count() > 1 {
+                format!("{stem}-{}", i + 1)
+            } else {
+                stem.clone()
+            }
+        })
+        .collect()
+}
+
+impl Report {
+    /// One file's rows, its verification (an error where it differs) and its output errors.
+    fn add(&mut self, file: String, outcome: FileOutcome) {
+        self.rows.extend(outcome.rows);
+        if let Some(v) = outcome.verified {
+            if !v.identical {
+                self.errors.push(FileError {
+                    file: file.clone(),
+                    error: format!(
+                        "{file}: replaying `{}` does not reproduce the recorded estimates: {}",
+                        v.estimator,
+                        v.first_difference.as_deref().unwrap_or("?")
+                    ),
+                });
+            }
+            self.verified.push(v);
+        }
+        self.errors
+            .extend(outcome.errors.into_iter().map(|error| FileError {
+                file: file.clone(),
+                error,
+            }));
+    }
 }
 
 struct FileOutcome {

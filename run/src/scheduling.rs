@@ -4,6 +4,7 @@
 //! so. The defaults are what the study settled on (BENCHMARKS.md, "Scheduling").
 
 use serde::{Deserialize, Serialize};
+use slipstream_schemas::Role;
 use std::collections::BTreeMap;
 
 /// How the realtime plant waits for the start of its next tick.
@@ -26,11 +27,23 @@ impl TickWait {
     }
 }
 
-/// The roles a placement can name: the three loop processes and the observers (the launcher's
-/// observer thread, the recorder, the live bridge).
-pub const PLACED_ROLES: [&str; 4] = ["plant", "estimator", "controller", "observers"];
-/// The roles that run at SCHED_FIFO in realtime.
-pub const FIFO_ROLES: [&str; 3] = ["plant", "estimator", "controller"];
+/// The processes of the loop, which run at SCHED_FIFO in realtime.
+pub const LOOP_ROLES: [Role; 3] = [Role::Plant, Role::Estimator, Role::Controller];
+/// What `--affinity` calls the observers (the launcher's observer thread, the recorder, the live
+/// bridge), which it places beside the loop roles.
+pub const OBSERVERS: &str = "observers";
+
+/// The names `--fifo` accepts.
+fn fifo_roles() -> Vec<&'static str> {
+    LOOP_ROLES.iter().map(|r| r.name()).collect()
+}
+
+/// The names `--affinity` accepts.
+fn placed_roles() -> Vec<&'static str> {
+    let mut roles = fifo_roles();
+    roles.push(OBSERVERS);
+    roles
+}
 
 /// `ROLE=VALUE,ROLE=VALUE…` with each role named once, from `roles`.
 fn parse_roles<T>(
@@ -67,7 +80,7 @@ pub struct Priorities(pub BTreeMap<String, i32>);
 impl std::str::FromStr for Priorities {
     type Err = String;
     fn from_str(text: &str) -> Result<Self, String> {
-        parse_roles(text, &FIFO_ROLES, |v| match v.parse::<i32>() {
+        parse_roles(text, &fifo_roles(), |v| match v.parse::<i32>() {
             Ok(p) if (1..=99).contains(&p) => Ok(p),
             _ => Err(format!("`{v}` is not a SCHED_FIFO priority (1 to 99)")),
         })
@@ -89,7 +102,7 @@ pub struct Affinity(pub BTreeMap<String, Vec<usize>>);
 impl std::str::FromStr for Affinity {
     type Err = String;
     fn from_str(text: &str) -> Result<Self, String> {
-        parse_roles(text, &PLACED_ROLES, |v| {
+        parse_roles(text, &placed_roles(), |v| {
             v.split('+')
                 .map(|c| {
                     c.parse::<usize>()
@@ -138,22 +151,31 @@ pub struct Scheduling {
 
 impl Scheduling {
     /// The SCHED_FIFO priority of a loop role.
-    pub fn fifo_priority(&self, role: &str) -> i32 {
-        if let Some(p) = self.fifo.as_ref().and_then(|f| f.0.get(role)) {
+    pub fn fifo_priority(&self, role: Role) -> i32 {
+        if let Some(p) = self.fifo.as_ref().and_then(|f| f.0.get(role.name())) {
             return *p;
         }
         match role {
-            "plant" => 50,
-            "estimator" => 51,
+            Role::Plant => 50,
+            Role::Estimator => 51,
             _ => 52,
         }
     }
 
-    /// The cores `--affinity` names for `role`, if it names any.
-    pub fn cores(&self, role: &str) -> Option<&[usize]> {
+    /// The cores `--affinity` names for a loop role, if it names any.
+    pub fn cores(&self, role: Role) -> Option<&[usize]> {
+        self.placed(role.name())
+    }
+
+    /// The cores `--affinity` names for the observers, if it names any.
+    pub fn observer_cores(&self) -> Option<&[usize]> {
+        self.placed(OBSERVERS)
+    }
+
+    fn placed(&self, name: &str) -> Option<&[usize]> {
         self.affinity
             .as_ref()
-            .and_then(|a| a.0.get(role))
+            .and_then(|a| a.0.get(name))
             .map(Vec::as_slice)
     }
 
@@ -206,13 +228,13 @@ mod tests {
             "plant=1,estimator=1,controller=1,observers=0+1",
         ])
         .unwrap();
-        assert_eq!(s.fifo_priority("estimator"), 50);
-        assert_eq!(s.cores("observers"), Some(&[0, 1][..]));
+        assert_eq!(s.fifo_priority(Role::Estimator), 50);
+        assert_eq!(s.observer_cores(), Some(&[0, 1][..]));
         let args = s.to_args();
         let back = parse(&args.iter().map(String::as_str).collect::<Vec<_>>()).unwrap();
         assert_eq!(back, s);
         assert!(Scheduling::default().to_args().is_empty());
-        assert_eq!(Scheduling::default().fifo_priority("controller"), 52);
+        assert_eq!(Scheduling::default().fifo_priority(Role::Controller), 52);
     }
 
     #[test]

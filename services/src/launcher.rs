@@ -662,7 +662,7 @@ fn start_observer(
     let (namespace, done, sink) = (namespace.to_owned(), done.clone(), options.sink.take());
     let placement = (
         options.mode,
-        options.scheduling.cores("observers").map(<[usize]>::to_vec),
+        options.scheduling.observer_cores().map(<[usize]>::to_vec),
     );
     let observer = std::thread::Builder::new()
         .name("observer".into())

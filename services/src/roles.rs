@@ -81,7 +81,7 @@ fn log(logs: &Pub<Log>, tick: u64, level: LogLevel, role: Role, text: std::fmt::
 /// SCHED_FIFO priorities go along the chain (`Scheduling::fifo_priority`): each process a step
 /// above the one that wakes it, so that on their shared core it runs the moment it is woken (the
 /// plant is woken by its clock).
-fn realtime_scheduling(role: &str, scheduling: &Scheduling) {
+fn realtime_scheduling(role: Role, scheduling: &Scheduling) {
     // At SCHED_FIFO a yield only lets processes of the same priority in; spin plainly.
     ipc::yield_while_spinning(false);
     match ipc::process::realtime_scheduling(scheduling.fifo_priority(role)) {
@@ -94,8 +94,8 @@ fn realtime_scheduling(role: &str, scheduling: &Scheduling) {
 }
 
 /// The process's node; in realtime mode its publishers never wait for a stalled subscriber.
-fn open_stack(args: &ServiceArgs, role: &str) -> Result<Stack> {
-    let mut stack = Stack::supervised(&args.namespace, role)?;
+fn open_stack(args: &ServiceArgs, role: Role) -> Result<Stack> {
+    let mut stack = Stack::supervised(&args.namespace, role.name())?;
     if args.mode == Mode::Realtime {
         stack.never_wait_for_subscribers();
     }
@@ -174,6 +174,39 @@ impl PlantPorts {
         Ok(())
     }
 
+    fn publish_timing(&self, timing: Timing) -> Result<()> {
+        self.timings
+            .send_copy(timing)
+            .context("publishing timing")?;
+        Ok(())
+    }
+
+    fn log_miss(&self, k: u64, torque_nm: f64) {
+        let text =
+            format_args!("tick {k}: command missed its deadline; holding {torque_nm:.1} N·m");
+        log(&self.logs, k, LogLevel::Warn, Role::Plant, text);
+    }
+
+    /// The run ended inside a skip after tick k: no tick follows to carry it, so a timing of the
+    /// final tick does, and the skipped ticks are still accounted for.
+    fn publish_final_skip(
+        &self,
+        k: u64,
+        (late, skipped): (Duration, u64),
+        overruns: u64,
+        misses: u64,
+    ) -> Result<()> {
+        self.publish_timing(Timing {
+            tick: k + 1 + skipped,
+            overruns,
+            overrun_ns: late.as_nanos() as u64,
+            skipped_ticks: skipped,
+            realtime: 1,
+            deadline_misses: misses,
+            ..Timing::default()
+        })
+    }
+
     /// Command k, or `None` once its deadline has passed (realtime only).
     fn await_command(
         &self,
@@ -231,17 +264,15 @@ impl PlantPorts {
 /// The plant: publishes measurement and truth, waits for the command, integrates.
 pub fn plant(args: &ServiceArgs) -> Result<()> {
     let config = args.config()?;
-    let stack = open_stack(args, "plant")?;
-    let listener = stack.listener(Wake::Plant)?;
-    let waitset = ipc::wait_set()?;
+    let stack = open_stack(args, Role::Plant)?;
+    let (listener, waitset) = (stack.listener(Wake::Plant)?, ipc::wait_set()?);
     let wake_me = Waiter::new(&listener, &waitset)?;
     let ports = PlantPorts::open(&stack)?;
     let mut plant = Plant::new(config.scenario.plant_config(config.seed()))?;
     wait_for_peers(&stack, args.observers)?;
-
     let realtime = args.mode == Mode::Realtime;
     if realtime {
-        realtime_scheduling("plant", &args.scheduling);
+        realtime_scheduling(Role::Plant, &args.scheduling);
     }
     let mut run_delay = process::RunDelay::of_this_thread();
     let mut clock = TickClock::new(Instant::now(), args.scheduling.tick_wait);
@@ -269,13 +300,10 @@ pub fn plant(args: &ServiceArgs) -> Result<()> {
             Some(c) => torque_nm = c.torque_nm,
             None => {
                 misses += 1;
-                let text = format_args!(
-                    "tick {k}: command missed its deadline; holding {torque_nm:.1} N·m"
-                );
-                log(&ports.logs, k, LogLevel::Warn, Role::Plant, text);
+                ports.log_miss(k, torque_nm);
             }
         }
-        let timing = Timing {
+        ports.publish_timing(Timing {
             tick: k,
             t_ns: k * TICK_NS,
             loop_latency_ns: latency.as_nanos() as u64,
@@ -286,12 +314,8 @@ pub fn plant(args: &ServiceArgs) -> Result<()> {
             overrun_ns: after_overrun.0.as_nanos() as u64,
             skipped_ticks: after_overrun.1,
             run_delay_ns: if realtime { run_delay.read() } else { 0 },
-        };
+        })?;
         after_overrun = (Duration::ZERO, 0);
-        ports
-            .timings
-            .send_copy(timing)
-            .context("publishing timing")?;
 
         let mut status = plant.advance(torque_nm);
         if realtime && status == PlantStatus::Running {
@@ -309,21 +333,7 @@ pub fn plant(args: &ServiceArgs) -> Result<()> {
         }
         if status != PlantStatus::Running {
             if after_overrun.1 > 0 {
-                // The run ended inside a skip: no tick follows to carry it, so a timing of the
-                // final tick does, and the skipped ticks are still accounted for.
-                let timing = Timing {
-                    tick: k + 1 + after_overrun.1,
-                    overruns: clock.overruns,
-                    overrun_ns: after_overrun.0.as_nanos() as u64,
-                    skipped_ticks: after_overrun.1,
-                    realtime: 1,
-                    deadline_misses: misses,
-                    ..Timing::default()
-                };
-                ports
-                    .timings
-                    .send_copy(timing)
-                    .context("publishing timing")?;
+                ports.publish_final_skip(k, after_overrun, clock.overruns, misses)?;
             }
             return ports.publish_end(&mut plant, status);
         }
@@ -428,7 +438,7 @@ pub fn estimator(args: &ServiceArgs) -> Result<()> {
     let config = args.config()?;
     // Built before the ports: once connected, the estimator is ready for tick 0.
     let mut estimator = config.estimator.build(config.scenario.vehicle)?;
-    let stack = open_stack(args, "estimator")?;
+    let stack = open_stack(args, Role::Estimator)?;
     let listener = stack.listener(Wake::Estimator)?;
     let waitset = ipc::wait_set()?;
     let wake_me = Waiter::new(&listener, &waitset)?;
@@ -439,7 +449,7 @@ pub fn estimator(args: &ServiceArgs) -> Result<()> {
     let wake_controller = stack.notifier(Wake::Controller)?;
     let realtime = args.mode == Mode::Realtime;
     if realtime {
-        realtime_scheduling("estimator", &args.scheduling);
+        realtime_scheduling(Role::Estimator, &args.scheduling);
     }
     let mut run_delay = process::RunDelay::of_this_thread();
     let mut truth = VecDeque::<Truth>::new();
@@ -546,7 +556,7 @@ fn report_event(logs: &Pub<Log>, k: u64, event: ControllerEvent) {
 pub fn controller(args: &ServiceArgs) -> Result<()> {
     let config = args.config()?;
     let mut controller = SlipController::new(config.controller_config())?;
-    let stack = open_stack(args, "controller")?;
+    let stack = open_stack(args, Role::Controller)?;
     let listener = stack.listener(Wake::Controller)?;
     let waitset = ipc::wait_set()?;
     let wake_me = Waiter::new(&listener, &waitset)?;
@@ -558,7 +568,7 @@ pub fn controller(args: &ServiceArgs) -> Result<()> {
     let realtime = args.mode == Mode::Realtime;
     let mut loops: u32 = 0;
     if realtime {
-        realtime_scheduling("controller", &args.scheduling);
+        realtime_scheduling(Role::Controller, &args.scheduling);
     }
     let mut run_delay = process::RunDelay::of_this_thread();
     let mut latest: Option<Estimate> = None;
@@ -636,7 +646,7 @@ pub fn main(role: Role) -> std::process::ExitCode {
     ipc::quiet();
     if args.mode == Mode::Lockstep {
         // Only where `--affinity` says: a lockstep run is left to the scheduler (BENCHMARKS.md).
-        if let Some(cores) = args.scheduling.cores(role.name()) {
+        if let Some(cores) = args.scheduling.cores(role) {
             ipc::process::pin(cores);
         }
     }

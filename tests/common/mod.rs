@@ -230,3 +230,75 @@ pub fn pause(pid: impl std::fmt::Display, how_long: Duration) {
     std::thread::sleep(how_long);
     signal(&pid, "-CONT");
 }
+
+/// A stack a test launched, `slipstream run ARGS --trace TRACE` in a folder, with its output
+/// piped: the launcher, its services by process name, and the trace that says how far the run
+/// is. If the test fails half-way, the launcher and its services are killed.
+pub struct Launched {
+    launcher: Child,
+    _guard: Guard,
+    pub services: Vec<(u32, String)>,
+    pub trace: std::path::PathBuf,
+}
+
+impl Launched {
+    /// Launches the run and waits until its services and recorder are up.
+    pub fn start(dir: &Path, args: &[&str], trace: &str) -> Self {
+        std::fs::create_dir_all(dir).unwrap();
+        let launcher = Command::new(env!("CARGO_BIN_EXE_slipstream"))
+            .current_dir(dir)
+            .arg("run")
+            .args(args)
+            .args(["--trace", trace])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let guard = Guard(launcher.id());
+        let services = wait_for_services(&launcher);
+        Self {
+            launcher,
+            _guard: guard,
+            services,
+            trace: dir.join(trace),
+        }
+    }
+
+    pub fn launcher_pid(&self) -> u32 {
+        self.launcher.id()
+    }
+
+    /// The pid of the service whose process is called `name` (`slipstream-plant`, …).
+    pub fn pid(&self, name: &str) -> u32 {
+        self.services
+            .iter()
+            .find(|(_, n)| n == name)
+            .unwrap_or_else(|| panic!("no {name} among {:?}", self.services))
+            .0
+    }
+
+    /// Waits until the run has traced `ticks` ticks.
+    pub fn wait_for_ticks(&self, ticks: usize) {
+        wait_for_ticks(&self.trace, ticks);
+    }
+
+    /// The ticks traced so far.
+    pub fn traced_ticks(&self) -> usize {
+        traced_ticks(&self.trace)
+    }
+
+    /// Sends a `kill` signal (`-9`, `-TERM`, …) to the service `name`.
+    pub fn signal(&self, name: &str, signal_name: &str) {
+        signal(self.pid(name), signal_name);
+    }
+
+    /// Stops the service `name` for `how_long`, then lets it go on.
+    pub fn pause(&self, name: &str, how_long: Duration) {
+        pause(self.pid(name), how_long);
+    }
+
+    /// Waits for the run to end (draining its output), up to `limit`.
+    pub fn wait(self, limit: Duration) -> (Output, Duration) {
+        wait_with_timeout(self.launcher, limit)
+    }
+}

@@ -257,6 +257,82 @@ pub struct ControllerOutput {
     pub event: Option<ControllerEvent>,
 }
 
+impl ControllerConfig {
+    /// Every gain, limit and setting finite and in its range, or the first that is not.
+    pub fn validate(&self) -> Result<(), ControllerError> {
+        let p = &self.profile;
+        let mut checks = vec![
+            ("kp", p.kp, p.kp >= 0.0, "≥ 0"),
+            ("ki", p.ki, p.ki >= 0.0, "≥ 0"),
+            ("kb", p.kb, p.kb >= 0.0, "≥ 0"),
+            (
+                "actuator_tau_s",
+                p.actuator_tau_s,
+                p.actuator_tau_s > 0.0,
+                "> 0",
+            ),
+            (
+                "output_max",
+                p.output_max,
+                p.output_max > p.output_min,
+                "above output_min",
+            ),
+            (
+                "fallback_slip",
+                self.fallback_slip,
+                self.fallback_slip > 0.0 && self.fallback_slip < 1.0,
+                "in (0, 1)",
+            ),
+            ("caution k", self.caution.k, self.caution.k >= 0.0, "≥ 0"),
+        ];
+        if let Some(guard) = self.anti_lock {
+            checks.push((
+                "anti-lock slip_margin",
+                guard.slip_margin,
+                guard.slip_margin > 0.0,
+                "> 0",
+            ));
+            checks.push((
+                "anti-lock resume_share",
+                guard.resume_share,
+                (0.0..=1.0).contains(&guard.resume_share),
+                "in [0, 1]",
+            ));
+        }
+        checks.extend([
+            (
+                "open_loop_torque_nm",
+                self.open_loop_torque_nm,
+                self.open_loop_torque_nm >= 0.0,
+                "≥ 0",
+            ),
+            (
+                "wheel_radius_m",
+                self.wheel_radius_m,
+                self.wheel_radius_m > 0.0,
+                "> 0",
+            ),
+            (
+                "max_torque_nm",
+                self.max_torque_nm,
+                self.max_torque_nm > 0.0,
+                "> 0",
+            ),
+        ]);
+        match checks
+            .into_iter()
+            .find(|&(_, value, ok, _)| !(ok && value.is_finite()))
+        {
+            Some((field, value, _, expected)) => Err(ControllerError::OutOfRange {
+                field,
+                value,
+                expected,
+            }),
+            None => Ok(()),
+        }
+    }
+}
+
 /// The brake controller.
 #[derive(Debug, Clone)]
 pub struct SlipController {
@@ -275,77 +351,8 @@ pub struct SlipController {
 
 impl SlipController {
     pub fn new(config: ControllerConfig) -> Result<Self, ControllerError> {
-        let check = |field, value: f64, ok: bool, expected| {
-            if ok && value.is_finite() {
-                Ok(())
-            } else {
-                Err(ControllerError::OutOfRange {
-                    field,
-                    value,
-                    expected,
-                })
-            }
-        };
+        config.validate()?;
         let p = &config.profile;
-        check("kp", p.kp, p.kp >= 0.0, "≥ 0")?;
-        check("ki", p.ki, p.ki >= 0.0, "≥ 0")?;
-        check("kb", p.kb, p.kb >= 0.0, "≥ 0")?;
-        check(
-            "actuator_tau_s",
-            p.actuator_tau_s,
-            p.actuator_tau_s > 0.0,
-            "> 0",
-        )?;
-        check(
-            "output_max",
-            p.output_max,
-            p.output_max > p.output_min,
-            "above output_min",
-        )?;
-        check(
-            "fallback_slip",
-            config.fallback_slip,
-            config.fallback_slip > 0.0 && config.fallback_slip < 1.0,
-            "in (0, 1)",
-        )?;
-        check(
-            "caution k",
-            config.caution.k,
-            config.caution.k >= 0.0,
-            "≥ 0",
-        )?;
-        if let Some(guard) = config.anti_lock {
-            check(
-                "anti-lock slip_margin",
-                guard.slip_margin,
-                guard.slip_margin > 0.0,
-                "> 0",
-            )?;
-            check(
-                "anti-lock resume_share",
-                guard.resume_share,
-                (0.0..=1.0).contains(&guard.resume_share),
-                "in [0, 1]",
-            )?;
-        }
-        check(
-            "open_loop_torque_nm",
-            config.open_loop_torque_nm,
-            config.open_loop_torque_nm >= 0.0,
-            "≥ 0",
-        )?;
-        check(
-            "wheel_radius_m",
-            config.wheel_radius_m,
-            config.wheel_radius_m > 0.0,
-            "> 0",
-        )?;
-        check(
-            "max_torque_nm",
-            config.max_torque_nm,
-            config.max_torque_nm > 0.0,
-            "> 0",
-        )?;
         Ok(Self {
             actuator_alpha: 1.0 - (-TICK_S / p.actuator_tau_s).exp(),
             config,

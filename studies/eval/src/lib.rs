@@ -141,11 +141,8 @@ fn output_dirs(args: &EvalOptions) -> Result<(PathBuf, PathBuf, PathBuf)> {
     Ok((out, recordings, plots))
 }
 
-/// Runs the evaluation with a progress bar and writes its report; a run that fails is listed
-/// in the report's errors, an interruption (Ctrl-C) ends it with an error.
-pub fn run(args: &EvalOptions) -> Result<Evaluation> {
-    let loop_mode = args.loop_mode;
-    let scenarios = scenarios(args)?;
+/// The estimators asked for, each once in the order given, or the loop's defaults.
+fn variants(args: &EvalOptions) -> Vec<VariantCode> {
     let mut variants: Vec<VariantCode> = Vec::new();
     for v in &args.estimators {
         if !variants.contains(v) {
@@ -153,8 +150,17 @@ pub fn run(args: &EvalOptions) -> Result<Evaluation> {
         }
     }
     if variants.is_empty() {
-        variants = default_variants(loop_mode);
+        variants = default_variants(args.loop_mode);
     }
+    variants
+}
+
+/// Runs the evaluation with a progress bar and writes its report; a run that fails is listed
+/// in the report's errors, an interruption (Ctrl-C) ends it with an error.
+pub fn run(args: &EvalOptions) -> Result<Evaluation> {
+    let loop_mode = args.loop_mode;
+    let scenarios = scenarios(args)?;
+    let variants = variants(args);
     let (out, recordings, plots) = output_dirs(args)?;
     let learning = learning_card(args.models.as_deref())?;
 

@@ -100,6 +100,22 @@ pub fn time_response(
         .filter_map(|l| l.t_s.last())
         .chain(t_s.last())
         .fold(1e-3f64, |a, b| a.max(*b));
+    draw_estimates(&upper, title, t_end, (t_s, truth), lines)?;
+    draw_sigmas(&lower, t_end, lines)?;
+    root.present().map_err(plot_error)?;
+    Ok(())
+}
+
+type Area<'a> = DrawingArea<SVGBackend<'a>, plotters::coord::Shift>;
+
+/// The upper panel of [`time_response`]: each line's λ̂* and the truth (dashed, on top).
+fn draw_estimates(
+    area: &Area<'_>,
+    title: &str,
+    t_end: f64,
+    (t_s, truth): (&[f64], &[f64]),
+    lines: &[Line<'_>],
+) -> Result<()> {
     let y_max = truth
         .iter()
         .chain(lines.iter().flat_map(|l| l.optimal_slip.iter()))
@@ -107,8 +123,7 @@ pub fn time_response(
         .fold(0.05f64, |a, b| a.max(*b))
         .min(1.0)
         * 1.1;
-
-    let mut chart = ChartBuilder::on(&upper)
+    let mut chart = ChartBuilder::on(area)
         .caption(title, ("sans-serif", 22))
         .margin(12)
         .x_label_area_size(32)
@@ -144,8 +159,11 @@ pub fn time_response(
         .map_err(plot_error)?
         .label("λ* (truth)")
         .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], BLACK.stroke_width(2)));
-    legend(&mut chart, SeriesLabelPosition::UpperRight)?;
+    legend(&mut chart, SeriesLabelPosition::UpperRight)
+}
 
+/// The lower panel of [`time_response`]: σ of the lines that report one.
+fn draw_sigmas(area: &Area<'_>, t_end: f64, lines: &[Line<'_>]) -> Result<()> {
     let with_sigma: Vec<(usize, &Line<'_>)> = lines
         .iter()
         .enumerate()
@@ -157,7 +175,7 @@ pub fn time_response(
         .filter(|v| v.is_finite())
         .fold(1e-3f64, |a, b| a.max(*b))
         * 1.1;
-    let mut chart = ChartBuilder::on(&lower)
+    let mut chart = ChartBuilder::on(area)
         .margin(12)
         .x_label_area_size(32)
         .y_label_area_size(56)
@@ -184,7 +202,6 @@ pub fn time_response(
     if !with_sigma.is_empty() {
         legend(&mut chart, SeriesLabelPosition::UpperRight)?;
     }
-    root.present().map_err(plot_error)?;
     Ok(())
 }
 

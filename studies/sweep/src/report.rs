@@ -216,26 +216,15 @@ fn stats(estimator: &str, by_run: &BTreeMap<u64, Vec<&Row>>) -> EstimatorStats {
         estimator: estimator.to_owned(),
         runs: ratios.len(),
         failed,
-        mean: if ratios.is_empty() {
-            f64::NAN
-        } else {
-            mean(&mut ratios.clone())
-        },
+        // NaN where there are none.
+        mean: mean(&mut ratios.clone()),
         mean_ci: bootstrap(&ratios, mean),
         median: quantile(&sorted, 0.5),
         median_ci: bootstrap(&ratios, median),
         p95: quantile(&sorted, 0.95),
         worst: sorted.last().copied().unwrap_or(f64::NAN),
-        beats_rls: if estimator == "rls" {
-            None
-        } else {
-            share(vs_rls)
-        },
-        beats_fixed: if estimator == "fixed" {
-            None
-        } else {
-            share(vs_fixed)
-        },
+        beats_rls: share(vs_rls),
+        beats_fixed: share(vs_fixed),
         wheel_locks: locks,
         locks_gt_avoids,
         locked_ticks,

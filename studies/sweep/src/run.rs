@@ -180,6 +180,64 @@ pub fn read_lines(path: &Path) -> Result<Vec<Row>> {
     Ok(rows)
 }
 
+/// plots/ratio.svg: each estimator's stop-distance ratios to `gt`, cumulative; its caption
+/// and path for the report, or `None` (with a warning) where it could not be drawn.
+fn ratio_figure(
+    plots: &Path,
+    name: &str,
+    order: &[String],
+    rows: &[Row],
+) -> Option<(&'static str, &'static str)> {
+    let series: Vec<(&str, Vec<f64>)> = order
+        .iter()
+        .filter(|e| *e != "gt")
+        .map(|e| {
+            let ratios = rows
+                .iter()
+                .filter(|r| &r.estimator == e)
+                .filter_map(|r| r.ratio_to_gt)
+                .collect();
+            (e.as_str(), ratios)
+        })
+        .collect();
+    slipstream_report::plot::cumulative(
+        &plots.join("ratio.svg"),
+        &format!("sweep {name}: stopping distance / gt's"),
+        "stop-distance ratio to gt",
+        &series,
+    )
+    .map(|()| ("ratio to gt, cumulative", "plots/ratio.svg"))
+    .map_err(|e| eprintln!("warning: no figure: {e:#}"))
+    .ok()
+}
+
+/// plots/locks.svg: per estimator, the runs whose wheel locked at all, over 100 ms, over 1 s.
+fn lock_figure(plots: &Path, name: &str, report: &Report) -> Option<(&'static str, &'static str)> {
+    let groups: Vec<String> = report
+        .estimators
+        .iter()
+        .map(|s| s.estimator.clone())
+        .collect();
+    let count = |f: fn(&crate::report::EstimatorStats) -> usize| -> Vec<f64> {
+        report.estimators.iter().map(|s| f(s) as f64).collect()
+    };
+    let locks = [
+        ("runs locked at all", count(|s| s.wheel_locks)),
+        ("locked > 100 ms", count(|s| s.runs_locked_over_100ms)),
+        ("locked > 1 s", count(|s| s.runs_locked_over_1s)),
+    ];
+    slipstream_report::plot::grouped_bars(
+        &plots.join("locks.svg"),
+        &format!("sweep {name}: runs whose wheel locked"),
+        "runs",
+        &groups,
+        &locks,
+    )
+    .map(|()| ("runs whose wheel locked", "plots/locks.svg"))
+    .map_err(|e| eprintln!("warning: no figure: {e:#}"))
+    .ok()
+}
+
 /// report.json, report.md and plots/ (ratio.svg, locks.svg) in `out`; the report and its
 /// Markdown.
 pub fn write_report(
@@ -201,68 +259,8 @@ pub fn write_report(
         serde_json::to_string_pretty(&report)? + "\n",
     )
     .context("writing report.json")?;
-    let series: Vec<(&str, Vec<f64>)> = order
-        .iter()
-        .filter(|e| *e != "gt")
-        .map(|e| {
-            let ratios = rows
-                .iter()
-                .filter(|r| &r.estimator == e)
-                .filter_map(|r| r.ratio_to_gt)
-                .collect();
-            (e.as_str(), ratios)
-        })
-        .collect();
-    let figure = slipstream_report::plot::cumulative(
-        &plots.join("ratio.svg"),
-        &format!("sweep {}: stopping distance / gt's", spec.name),
-        "stop-distance ratio to gt",
-        &series,
-    )
-    .map(|()| ("ratio to gt, cumulative", "plots/ratio.svg"))
-    .map_err(|e| eprintln!("warning: no figure: {e:#}"))
-    .ok();
-    let groups: Vec<String> = report
-        .estimators
-        .iter()
-        .map(|s| s.estimator.clone())
-        .collect();
-    let locks = [
-        (
-            "runs locked at all",
-            report
-                .estimators
-                .iter()
-                .map(|s| s.wheel_locks as f64)
-                .collect(),
-        ),
-        (
-            "locked > 100 ms",
-            report
-                .estimators
-                .iter()
-                .map(|s| s.runs_locked_over_100ms as f64)
-                .collect(),
-        ),
-        (
-            "locked > 1 s",
-            report
-                .estimators
-                .iter()
-                .map(|s| s.runs_locked_over_1s as f64)
-                .collect(),
-        ),
-    ];
-    let lock_figure = slipstream_report::plot::grouped_bars(
-        &plots.join("locks.svg"),
-        &format!("sweep {}: runs whose wheel locked", spec.name),
-        "runs",
-        &groups,
-        &locks,
-    )
-    .map(|()| ("runs whose wheel locked", "plots/locks.svg"))
-    .map_err(|e| eprintln!("warning: no figure: {e:#}"))
-    .ok();
+    let figure = ratio_figure(&plots, &spec.name, &order, rows);
+    let lock_figure = lock_figure(&plots, &spec.name, &report);
     let figures: Vec<(&str, &str)> = [figure, lock_figure].into_iter().flatten().collect();
     let markdown = report.markdown(&spec_path.display().to_string(), &figures);
     std::fs::write(out.join("report.md"), &markdown).context("writing report.md")?;

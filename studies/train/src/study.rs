@@ -196,6 +196,25 @@ fn collect_round(
     Ok(windows)
 }
 
+/// The validation windows of `mlp-cl`, driven as round 0 is, on runways beyond every round's
+/// (never trained on): the runs and the windows.
+fn validation_windows(
+    spec: &Spec,
+    runs_a_round: u64,
+    drivers: &Drivers,
+) -> Result<([u64; 2], Windows)> {
+    let runs = [1_000_000, 1_000_000 + (runs_a_round / 3).max(1)];
+    let windows = collect_round(spec, runs[0]..runs[1], drivers, "validation")?;
+    eprintln!(
+        "validation: {} windows from runs {}..{} of `{}`",
+        windows.len(),
+        runs[0],
+        runs[1],
+        spec.name
+    );
+    Ok((runs, windows))
+}
+
 /// `mlp-cl`: DAgger rounds over a sweep's runways, each collecting closed-loop windows (the
 /// network of the round before driving) and training on all windows so far; the weights and
 /// card written to `out`. The card, the weights' path and the card's.
@@ -217,21 +236,7 @@ pub fn train_closed_loop(args: &ClosedLoopOptions) -> Result<(ClosedLoopCard, Pa
     let seed_drivers = Drivers::Seed {
         fixed_slips: [0.03, 0.35],
     };
-    // Validation runways lie beyond every round's: never trained on.
-    let validation_runs = [1_000_000, 1_000_000 + (args.runs / 3).max(1)];
-    let validation = collect_round(
-        &spec,
-        validation_runs[0]..validation_runs[1],
-        &seed_drivers,
-        "validation",
-    )?;
-    eprintln!(
-        "validation: {} windows from runs {}..{} of `{}`",
-        validation.len(),
-        validation_runs[0],
-        validation_runs[1],
-        spec.name
-    );
+    let (validation_runs, validation) = validation_windows(&spec, args.runs, &seed_drivers)?;
     let mut windows = Windows::default();
     let mut rounds = Vec::new();
     let mut best = Vec::new();
