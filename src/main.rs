@@ -9,6 +9,7 @@ use std::io::Write;
 use std::process::ExitCode;
 
 mod eval;
+mod models;
 mod replay;
 mod sweep;
 #[cfg(feature = "train")]
@@ -52,6 +53,9 @@ enum Command {
     Sweep(sweep::SweepArgs),
     /// List the scenario suite.
     Scenarios,
+    /// Networks for the learned variants: `models check DIR` says whether a folder fits.
+    #[command(subcommand)]
+    Models(models::ModelsCommand),
     /// Train mlp-s and mlp-d on the paper's dataset (docs/learning.md) and write their weights and card.
     #[cfg(feature = "train")]
     Train(train::TrainArgs),
@@ -115,6 +119,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Replay(args) => replay::run(args),
         Command::Eval(args) => eval::run(args),
         Command::Sweep(args) => sweep::run(args),
+        Command::Models(command) => models::run(command),
     }
 }
 

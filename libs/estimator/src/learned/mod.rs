@@ -4,6 +4,7 @@
 //! A delay line takes one (λ̂, μ̂) pair every 5 ms; each time it does, the network runs on the 50
 //! newest pairs and the estimate is refreshed; between samples the latest estimate stands.
 
+pub mod check;
 mod delay_line;
 mod denormals;
 mod dropout;

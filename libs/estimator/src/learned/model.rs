@@ -98,7 +98,7 @@ pub enum ModelError {
 }
 
 /// Names and shapes of the tensors (PyTorch/candle `Linear` layout: weight is out × in).
-const TENSORS: [(&str, [usize; 2]); 6] = [
+pub(crate) const TENSORS: [(&str, [usize; 2]); 6] = [
     ("fc1.weight", [HIDDEN, INPUT]),
     ("fc1.bias", [HIDDEN, 1]),
     ("fc2.weight", [HIDDEN, HIDDEN]),

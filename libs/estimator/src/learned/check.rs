@@ -1,0 +1,396 @@
+//! Whether a folder's networks fit the model layout (docs/learning.md#model-files), and
+//! exactly what does not: every problem of every file, each naming its tensor and what to do,
+//! where loading stops at the first.
+
+use super::model::{parse, NetworkKind, TENSORS};
+use safetensors::{Dtype, SafeTensors};
+use slipstream_schemas::VariantCode;
+use std::path::{Path, PathBuf};
+
+/// What [`check_dir`] found of one network file.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct NetworkCheck {
+    pub file: PathBuf,
+    /// The variants that run on this file.
+    pub variants: Vec<&'static str>,
+    /// Each thing wrong with it, in words; empty when it is fit to run.
+    pub problems: Vec<String>,
+    /// The dropout probability of its metadata, where it is readable.
+    pub dropout: Option<f32>,
+    /// λ̂* the loaded network gives on a window of a dry runway's braking (true λ* 0.17), a
+    /// sanity check of the window order; `None` where it did not load.
+    pub dry_answer: Option<f32>,
+}
+
+impl NetworkCheck {
+    pub fn ok(&self) -> bool {
+        self.problems.is_empty()
+    }
+}
+
+/// The variants that run on a network of `kind`.
+pub fn variants_of(kind: NetworkKind) -> Vec<&'static str> {
+    VariantCode::ALL
+        .iter()
+        .filter(|v| NetworkKind::of(**v) == Some(kind))
+        .map(|v| v.name())
+        .collect()
+}
+
+/// Checks the files of `kinds` in `dir`.
+pub fn check_dir(dir: &Path, kinds: &[NetworkKind]) -> Vec<NetworkCheck> {
+    kinds
+        .iter()
+        .map(|&kind| {
+            let file = dir.join(kind.file_name());
+            let mut check = NetworkCheck {
+                variants: variants_of(kind),
+                file: file.clone(),
+                problems: Vec::new(),
+                dropout: None,
+                dry_answer: None,
+            };
+            match std::fs::read(&file) {
+                Ok(bytes) => check_bytes(kind, &bytes, &mut check),
+                Err(e) => check.problems.push(format!(
+                    "cannot read {} ({e}), needed by {}. Train one with `slipstream train`, \
+                     or convert a PyTorch network with `slipstream-convert-checkpoint` (README, \
+                     \"Bring your own network\")",
+                    file.display(),
+                    check.variants.join(", ")
+                )),
+            }
+            check
+        })
+        .collect()
+}
+
+fn check_bytes(kind: NetworkKind, bytes: &[u8], check: &mut NetworkCheck) {
+    let tensors = match SafeTensors::deserialize(bytes) {
+        Ok(t) => t,
+        Err(e) => {
+            check.problems.push(format!(
+                "not a safetensors file ({e}); save it with `safetensors.torch.save_file` \
+                 (or `safetensors.numpy.save_file`)"
+            ));
+            return;
+        }
+    };
+    let missing = check_tensors(&tensors, &mut check.problems);
+    let problems = &mut check.problems;
+    let known: Vec<&str> = TENSORS.iter().map(|(n, _)| *n).collect();
+    let mut extra: Vec<String> = tensors
+        .names()
+        .into_iter()
+        .filter(|n| !known.contains(n))
+        .map(str::to_owned)
+        .collect();
+    extra.sort();
+    if !extra.is_empty() {
+        let hint = if missing {
+            "; name the three Linear layers fc1, fc2, fc3 (`slipstream-convert-checkpoint` \
+             renames them)"
+        } else {
+            ""
+        };
+        problems.push(format!(
+            "tensors the layout does not have: {} (it has only fc1, fc2, fc3 weight and bias){hint}",
+            extra.join(", ")
+        ));
+    }
+    check_dropout(kind, bytes, check);
+    if check.problems.is_empty() {
+        probe(bytes, check);
+    }
+}
+
+/// Loads the network and runs it on [`dry_window`]; an answer outside (0, 1) is a problem.
+fn probe(bytes: &[u8], check: &mut NetworkCheck) {
+    match parse(&check.file.display().to_string(), bytes) {
+        Ok(mut net) => {
+            let answer = net.forward(&dry_window());
+            check.dry_answer = Some(answer);
+            if !(answer.is_finite() && answer > 0.0 && answer < 1.0) {
+                check.problems.push(format!(
+                    "on a dry runway's window the network answers λ̂* = {answer}, outside \
+                     (0, 1): is its input the window of docs/learning.md#window-layout \
+                     (50 pairs, λ and μ interleaved, newest first)?"
+                ));
+            }
+        }
+        Err(e) => check.problems.push(e.to_string()),
+    }
+}
+
+/// The layout's tensors of `tensors`: each one's name, dtype, shape and values; whether one
+/// was missing.
+fn check_tensors(tensors: &SafeTensors<'_>, problems: &mut Vec<String>) -> bool {
+    let present: Vec<String> = {
+        let mut names: Vec<(String, Vec<usize>)> = tensors
+            .tensors()
+            .into_iter()
+            .map(|(name, view)| (name, view.shape().to_vec()))
+            .collect();
+        names.sort();
+        names.iter().map(|(n, s)| format!("{n} {s:?}")).collect()
+    };
+    let mut missing = false;
+    for (name, [rows, cols]) in TENSORS {
+        let expected = if cols == 1 {
+            vec![rows]
+        } else {
+            vec![rows, cols]
+        };
+        let Ok(view) = tensors.tensor(name) else {
+            problems.push(format!(
+                "no tensor `{name}` (F32 {expected:?}); the file has: {}",
+                present.join(", ")
+            ));
+            missing = true;
+            continue;
+        };
+        if view.dtype() != Dtype::F32 {
+            problems.push(format!(
+                "tensor `{name}` is {:?}, expected F32 (in PyTorch, `model.float()` before saving)",
+                view.dtype()
+            ));
+            continue;
+        }
+        if view.shape() != expected.as_slice() {
+            problems.push(format!(
+                "tensor `{name}` has shape {:?}, expected {expected:?} (a Linear layer's weight is out × in)",
+                view.shape()
+            ));
+            continue;
+        }
+        let values = view
+            .data()
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]));
+        let (mut bad, mut subnormal) = (0usize, 0usize);
+        for v in values {
+            bad += usize::from(!v.is_finite());
+            subnormal += usize::from(v.is_subnormal());
+        }
+        if bad > 0 {
+            problems.push(format!(
+                "tensor `{name}` holds {bad} values that are NaN or infinite"
+            ));
+        }
+        if subnormal > 0 {
+            problems.push(format!(
+                "tensor `{name}` holds {subnormal} subnormal values (|w| < 1.2e-38): they change \
+                 no output but cost a microcode assist per multiply on many Intel CPUs; set them \
+                 to zero before saving (`w[w.abs() < 1.1754944e-38] = 0`)"
+            ));
+        }
+    }
+    missing
+}
+
+fn check_dropout(kind: NetworkKind, bytes: &[u8], check: &mut NetworkCheck) {
+    let Ok((_, metadata)) = SafeTensors::read_metadata(bytes) else {
+        return;
+    };
+    let value = metadata
+        .metadata()
+        .as_ref()
+        .and_then(|m| m.get("dropout"))
+        .cloned();
+    let p = match value.as_deref().map(str::parse::<f32>) {
+        None => 0.0,
+        Some(Ok(p)) if (0.0..1.0).contains(&p) => p,
+        Some(_) => {
+            check.problems.push(format!(
+                "metadata `dropout` = {:?} is not a probability in [0, 1)",
+                value.unwrap_or_default()
+            ));
+            return;
+        }
+    };
+    check.dropout = Some(p);
+    if kind == NetworkKind::Dropout && p == 0.0 {
+        check.problems.push(
+            "mlp-d and kal draw MC-dropout passes, so they need a network trained with dropout: \
+             give its probability in the metadata (`save_file(…, metadata={\"dropout\": \"0.075\"})`)"
+                .to_owned(),
+        );
+    }
+}
+
+/// The window of a braking transient on dry asphalt (Burckhardt 1.2801, 23.99, 0.52; its peak
+/// at λ* ≈ 0.17): 50 pairs with the slip rising to 0.2, newest first.
+pub fn dry_window() -> Vec<f32> {
+    let (c1, c2, c3) = (1.2801, 23.99, 0.52);
+    (0..50)
+        .flat_map(|i| {
+            let slip = 0.2 * (50 - i) as f64 / 50.0;
+            let friction = c1 * (1.0 - (-c2 * slip).exp()) - c3 * slip;
+            [slip as f32, friction as f32]
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use safetensors::tensor::TensorView;
+    use std::collections::HashMap;
+
+    /// The shipped network's tensors as (name, dtype, shape, bytes), to be spoiled one way.
+    fn shipped(kind: NetworkKind) -> (Vec<(String, Dtype, Vec<usize>, Vec<u8>)>, String) {
+        let t = SafeTensors::deserialize(kind.shipped()).unwrap();
+        let mut out: Vec<_> = t
+            .tensors()
+            .into_iter()
+            .map(|(n, v)| (n, v.dtype(), v.shape().to_vec(), v.data().to_vec()))
+            .collect();
+        out.sort_by(|a, b| a.0.cmp(&b.0));
+        let (_, meta) = SafeTensors::read_metadata(kind.shipped()).unwrap();
+        let dropout = meta.metadata().as_ref().unwrap()["dropout"].clone();
+        (out, dropout)
+    }
+
+    fn write(
+        dir: &Path,
+        kind: NetworkKind,
+        tensors: &[(String, Dtype, Vec<usize>, Vec<u8>)],
+        dropout: &str,
+    ) {
+        let views: Vec<(String, TensorView<'_>)> = tensors
+            .iter()
+            .map(|(n, d, s, b)| (n.clone(), TensorView::new(*d, s.clone(), b).unwrap()))
+            .collect();
+        let meta = HashMap::from([("dropout".to_owned(), dropout.to_owned())]);
+        let bytes = safetensors::serialize(views, Some(meta)).unwrap();
+        std::fs::write(dir.join(kind.file_name()), bytes).unwrap();
+    }
+
+    fn scratch(name: &str) -> PathBuf {
+        let dir =
+            std::env::temp_dir().join(format!("slipstream-check-{}-{name}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        dir
+    }
+
+    fn problems_after(
+        name: &str,
+        spoil: impl Fn(&mut Vec<(String, Dtype, Vec<usize>, Vec<u8>)>),
+    ) -> Vec<String> {
+        let dir = scratch(name);
+        let (mut tensors, dropout) = shipped(NetworkKind::Standard);
+        spoil(&mut tensors);
+        write(&dir, NetworkKind::Standard, &tensors, &dropout);
+        let checks = check_dir(&dir, &[NetworkKind::Standard]);
+        std::fs::remove_dir_all(&dir).unwrap();
+        checks[0].problems.clone()
+    }
+
+    #[test]
+    fn the_shipped_networks_pass_and_answer_near_the_dry_peak() {
+        let dir = scratch("shipped");
+        for &kind in NetworkKind::ALL {
+            let (tensors, dropout) = shipped(kind);
+            write(&dir, kind, &tensors, &dropout);
+        }
+        for check in check_dir(&dir, NetworkKind::ALL) {
+            assert!(check.ok(), "{check:?}");
+            let answer = check.dry_answer.unwrap();
+            assert!((0.08..0.3).contains(&answer), "{check:?}");
+        }
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn each_problem_is_named() {
+        let p = problems_after("shape", |t| {
+            // fc2.weight cut to 250 × 100.
+            let w = t.iter_mut().find(|x| x.0 == "fc2.weight").unwrap();
+            w.2 = vec![250, 100];
+            w.3.truncate(250 * 100 * 4);
+        });
+        assert!(
+            p.iter()
+                .any(|p| p.contains("`fc2.weight` has shape [250, 100], expected [250, 250]")),
+            "{p:?}"
+        );
+
+        let p = problems_after("name", |t| {
+            for x in t.iter_mut() {
+                x.0 = x.0.replace("fc", "l");
+            }
+        });
+        assert!(p.iter().any(|p| p.contains("no tensor `fc1.weight`") && p.contains("l1.weight [250, 100]")), "{p:?}");
+        assert!(
+            p.iter()
+                .any(|p| p.contains("name the three Linear layers fc1, fc2, fc3")),
+            "{p:?}"
+        );
+
+        let p = problems_after("dtype", |t| {
+            let b = t.iter_mut().find(|x| x.0 == "fc3.bias").unwrap();
+            let v = f32::from_le_bytes(b.3[..4].try_into().unwrap()) as f64;
+            b.1 = Dtype::F64;
+            b.3 = v.to_le_bytes().to_vec();
+        });
+        assert!(
+            p.iter()
+                .any(|p| p.contains("`fc3.bias` is F64, expected F32")),
+            "{p:?}"
+        );
+
+        let p = problems_after("subnormal", |t| {
+            let w = t.iter_mut().find(|x| x.0 == "fc1.weight").unwrap();
+            w.3[..4].copy_from_slice(&f32::from_bits(5).to_le_bytes());
+        });
+        assert!(
+            p.iter()
+                .any(|p| p.contains("`fc1.weight` holds 1 subnormal values")),
+            "{p:?}"
+        );
+
+        let p = problems_after("nan", |t| {
+            let w = t.iter_mut().find(|x| x.0 == "fc2.bias").unwrap();
+            w.3[..4].copy_from_slice(&f32::NAN.to_le_bytes());
+        });
+        assert!(
+            p.iter()
+                .any(|p| p.contains("`fc2.bias` holds 1 values that are NaN")),
+            "{p:?}"
+        );
+
+        let dir = scratch("missing");
+        let checks = check_dir(&dir, &[NetworkKind::Dropout]);
+        assert!(
+            checks[0].problems[0].contains("mlp-d.safetensors")
+                && checks[0].problems[0].contains("mlp-d, kal"),
+            "{checks:?}"
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn mc_dropout_variants_need_a_dropout_probability() {
+        let dir = scratch("dropout");
+        let (tensors, _) = shipped(NetworkKind::Dropout);
+        write(&dir, NetworkKind::Dropout, &tensors, "0");
+        let checks = check_dir(&dir, &[NetworkKind::Dropout]);
+        assert!(
+            checks[0]
+                .problems
+                .iter()
+                .any(|p| p.contains("need a network trained with dropout")),
+            "{checks:?}"
+        );
+        write(&dir, NetworkKind::Dropout, &tensors, "1.5");
+        let checks = check_dir(&dir, &[NetworkKind::Dropout]);
+        assert!(
+            checks[0]
+                .problems
+                .iter()
+                .any(|p| p.contains("\"1.5\" is not a probability")),
+            "{checks:?}"
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
