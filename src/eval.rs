@@ -29,6 +29,10 @@ pub struct EvalArgs {
     /// Feed the learned variants their window sorted by slip.
     #[arg(long)]
     sort_window: bool,
+    /// Another folder of networks (the paper's authors', converted): each learned variant also
+    /// runs on them, as VARIANT@NAME, and the report sets the two side by side.
+    #[arg(long, value_name = "DIR")]
+    compare_models: Option<PathBuf>,
 }
 
 pub fn run(args: EvalArgs) -> Result<()> {
@@ -40,6 +44,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
         jobs: args.jobs,
         models: args.models,
         sort_window: args.sort_window,
+        compare_models: args.compare_models,
     })?;
     crate::emit(&evaluation.markdown)?;
     let report = &evaluation.report;

@@ -28,6 +28,15 @@ pub struct TrainArgs {
     /// others by the network of the round before).
     #[arg(long, default_value_t = 3, requires = "closed_loop")]
     rounds: usize,
+    /// Minibatch size (default: 64; the authors' code uses 2048).
+    #[arg(long, conflicts_with = "closed_loop")]
+    batch_size: Option<usize>,
+    /// L2 weight decay (default: the paper's 1e-4; the authors' code uses 1e-7).
+    #[arg(long, conflicts_with = "closed_loop")]
+    weight_decay: Option<f64>,
+    /// Shuffle the pairs inside each training window (the authors' `--shuffleWindow`).
+    #[arg(long, conflicts_with = "closed_loop")]
+    shuffle_window: bool,
     /// With --closed-loop: new runways per round.
     #[arg(long, default_value_t = 200, requires = "closed_loop")]
     runs: u64,
@@ -57,6 +66,9 @@ pub fn train(args: TrainArgs) -> Result<()> {
         epochs: args.epochs.unwrap_or(100),
         seed: args.seed,
         out: args.out,
+        batch_size: args.batch_size,
+        weight_decay: args.weight_decay,
+        shuffle_window: args.shuffle_window,
     })?;
     println!(
         "learning report (RMSE of λ̂* per window; mlp-d: mean of {} MC passes)",

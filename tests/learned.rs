@@ -19,6 +19,7 @@ fn card_dataset(card: &serde_json::Value) -> (u64, slipstream_train::Dataset) {
     let seed = card["seed"].as_u64().unwrap();
     let dataset = DatasetConfig {
         seed,
+        shuffle_window: card["dataset"]["shuffle_window"].as_bool().unwrap_or(false),
         ..DatasetConfig::default()
     }
     .generate();

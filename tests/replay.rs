@@ -412,3 +412,77 @@ fn the_eval_report_holds_the_numbers_of_the_individual_runs() {
         );
     }
 }
+
+#[test]
+fn eval_sets_another_folders_networks_beside_ours() {
+    let cwd = dir("eval-compare");
+    // Someone else's mlp-s: here the shipped mlp-d network, so that the two differ.
+    let other = cwd.join("other");
+    std::fs::create_dir_all(&other).unwrap();
+    let models = concat!(env!("CARGO_MANIFEST_DIR"), "/models");
+    std::fs::copy(
+        format!("{models}/mlp-d.safetensors"),
+        other.join("mlp-s.safetensors"),
+    )
+    .unwrap();
+    let args = |compare: &str| {
+        vec![
+            "eval".to_owned(),
+            "--scenarios".to_owned(),
+            "d".to_owned(),
+            "--estimators".to_owned(),
+            "gt,mlp-s".to_owned(),
+            "--compare-models".to_owned(),
+            compare.to_owned(),
+            "--out".to_owned(),
+            "report".to_owned(),
+        ]
+    };
+    let run = |a: Vec<String>| slipstream(&cwd, &a.iter().map(String::as_str).collect::<Vec<_>>());
+    let out = run(args("other"));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(cwd.join("report/report.json")).unwrap()).unwrap();
+    assert_eq!(
+        report["estimators"],
+        serde_json::json!(["gt", "mlp-s", "mlp-s@other"])
+    );
+    let theirs = report["rows"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|r| r["estimator"] == "mlp-s@other")
+        .unwrap();
+    let alone = json(&slipstream(
+        &cwd,
+        &[
+            "sim",
+            "--scenario",
+            "d",
+            "--estimator",
+            "mlp-s",
+            "--models",
+            "other",
+            "--json",
+        ],
+    ));
+    assert_eq!(theirs["stop_distance_m"], alone["stop_distance_m"]);
+    let md = std::fs::read_to_string(cwd.join("report/report.md")).unwrap();
+    assert!(md.contains("| scenario | mlp-s | mlp-s@other |"), "{md}");
+    assert!(
+        md.contains("mlp-s better than mlp-s@other by more than 0.5 % in"),
+        "{md}"
+    );
+    // A folder without the networks is refused before any run, naming the file.
+    std::fs::create_dir_all(cwd.join("empty")).unwrap();
+    let out = run(args("empty"));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && stderr.contains("mlp-s.safetensors"),
+        "{stderr}"
+    );
+}

@@ -34,6 +34,20 @@ pub struct EvalOptions {
     pub models: Option<PathBuf>,
     /// Feed the learned variants their window sorted by slip.
     pub sort_window: bool,
+    /// Another folder of networks (someone else's, say the paper's authors'): every learned
+    /// variant also runs on its weights, as `VARIANT@NAME` (NAME the folder's name).
+    pub compare_models: Option<PathBuf>,
+}
+
+/// One run to make: a scenario, a variant, and the weights it runs on.
+#[derive(Debug, Clone)]
+struct Job {
+    scenario: String,
+    variant: VariantCode,
+    /// `--models` of the run.
+    models: Option<PathBuf>,
+    /// The estimator's name in the report: the variant's, or `VARIANT@NAME` on compared weights.
+    label: String,
 }
 
 /// A finished evaluation: the report (as written to `report.json`), its Markdown (as written
@@ -155,6 +169,65 @@ fn variants(args: &EvalOptions) -> Vec<VariantCode> {
     variants
 }
 
+/// Every scenario × variant, then every scenario × learned variant on the compared weights
+/// (checked first: a folder that cannot run is refused with its problems); and the estimators'
+/// names in the report's order.
+fn jobs(
+    args: &EvalOptions,
+    scenarios: &[String],
+    variants: &[VariantCode],
+) -> Result<(Vec<Job>, Vec<String>)> {
+    let mut sets: Vec<(VariantCode, Option<PathBuf>, String)> = variants
+        .iter()
+        .map(|v| (*v, args.models.clone(), v.name().to_owned()))
+        .collect();
+    if let Some(dir) = &args.compare_models {
+        use slipstream_estimator::learned::{check::check_dir, NetworkKind};
+        let name = dir.file_name().map_or_else(
+            || "compared".to_owned(),
+            |n| n.to_string_lossy().into_owned(),
+        );
+        let learned: Vec<VariantCode> = variants
+            .iter()
+            .copied()
+            .filter(|v| NetworkKind::of(*v).is_some())
+            .collect();
+        let mut kinds: Vec<NetworkKind> =
+            learned.iter().filter_map(|v| NetworkKind::of(*v)).collect();
+        kinds.dedup();
+        let problems: Vec<String> = check_dir(dir, &kinds)
+            .into_iter()
+            .flat_map(|c| {
+                c.problems
+                    .into_iter()
+                    .map(move |p| format!("{}: {p}", c.file.display()))
+            })
+            .collect();
+        if !problems.is_empty() {
+            bail!(
+                "--compare-models {}: {} (see `slipstream models check`, or name fewer --estimators)",
+                dir.display(),
+                problems.join("; ")
+            );
+        }
+        for v in learned {
+            sets.push((v, Some(dir.clone()), format!("{}@{name}", v.name())));
+        }
+    }
+    let jobs = scenarios
+        .iter()
+        .flat_map(|s| {
+            sets.iter().map(move |(variant, models, label)| Job {
+                scenario: s.clone(),
+                variant: *variant,
+                models: models.clone(),
+                label: label.clone(),
+            })
+        })
+        .collect();
+    Ok((jobs, sets.into_iter().map(|(_, _, label)| label).collect()))
+}
+
 /// Runs the evaluation with a progress bar and writes its report; a run that fails is listed
 /// in the report's errors, an interruption (Ctrl-C) ends it with an error.
 pub fn run(args: &EvalOptions) -> Result<Evaluation> {
@@ -164,10 +237,7 @@ pub fn run(args: &EvalOptions) -> Result<Evaluation> {
     let (out, recordings, plots) = output_dirs(args)?;
     let learning = learning_card(args.models.as_deref())?;
 
-    let jobs: Vec<(String, VariantCode)> = scenarios
-        .iter()
-        .flat_map(|s| variants.iter().map(move |v| (s.clone(), *v)))
-        .collect();
+    let (jobs, labels) = jobs(args, &scenarios, &variants)?;
     let bar = slipstream_report::progress_bar(jobs.len() as u64, "{pos}/{len} runs {msg}");
     let started = std::time::Instant::now();
     let stop = AtomicBool::new(false);
@@ -180,20 +250,21 @@ pub fn run(args: &EvalOptions) -> Result<Evaluation> {
     let results: Vec<Option<Result<EvalRow, String>>> = pool.install(|| {
         use rayon::prelude::*;
         jobs.par_iter()
-            .map(|(scenario, variant)| {
+            .map(|job| {
                 if stop.load(Ordering::Relaxed) {
                     return None;
                 }
-                let result = one_run(scenario, *variant, loop_mode, args, &recordings, &out);
+                let result = one_run(job, loop_mode, args, &recordings, &out);
+                let what = format!("{}/{}", job.scenario, job.label);
                 if let Err(e) = &result {
-                    bar.println(format!("error: {scenario}/{}: {e:#}", variant.name()));
+                    bar.println(format!("error: {what}: {e:#}"));
                     if e.downcast_ref::<LaunchError>()
                         .is_some_and(|e| matches!(e, LaunchError::Interrupted))
                     {
                         stop.store(true, Ordering::Relaxed);
                     }
                 }
-                bar.set_message(format!("{scenario}/{}", variant.name()));
+                bar.set_message(what);
                 bar.inc(1);
                 Some(result.map_err(|e| format!("{e:#}")))
             })
@@ -206,8 +277,8 @@ pub fn run(args: &EvalOptions) -> Result<Evaluation> {
             None => {}
             Some(Ok(row)) => rows.push(row),
             Some(Err(error)) => errors.push(RunError {
-                scenario: jobs[i].0.clone(),
-                estimator: jobs[i].1.name().to_owned(),
+                scenario: jobs[i].scenario.clone(),
+                estimator: jobs[i].label.clone(),
                 error,
             }),
         }
@@ -220,7 +291,7 @@ pub fn run(args: &EvalOptions) -> Result<Evaluation> {
         loop_mode: loop_mode.name().to_owned(),
         comparisons: comparisons(&rows, &scenarios, loop_mode),
         scenarios,
-        estimators: variants.iter().map(|v| v.name().to_owned()).collect(),
+        estimators: labels,
         rows,
         errors,
         learning,
@@ -249,21 +320,32 @@ fn write_report(report: &Report, out: &Path, plots: &Path) -> Result<String> {
 }
 
 fn one_run(
-    scenario: &str,
-    variant: VariantCode,
+    job: &Job,
     loop_mode: LoopMode,
     args: &EvalOptions,
     recordings: &Path,
     out: &Path,
 ) -> Result<EvalRow> {
-    let mut spec = RunSpec::new(scenario, variant);
+    let scenario = job.scenario.as_str();
+    let mut spec = RunSpec::new(scenario, job.variant);
     spec.loop_mode = Some(loop_mode);
-    spec.models = args.models.clone();
+    spec.models = job.models.clone();
     spec.sort_window = args.sort_window;
     let stem = Path::new(scenario)
         .file_stem()
         .map_or_else(|| scenario.to_owned(), |s| s.to_string_lossy().into_owned());
-    let mcap = recordings.join(format!("{stem}-{}.mcap", variant.name()));
+    let file_label: String = job
+        .label
+        .chars()
+        .map(|c| {
+            if c.is_alphanumeric() || c == '-' || c == '_' {
+                c
+            } else {
+                '-'
+            }
+        })
+        .collect();
+    let mcap = recordings.join(format!("{stem}-{file_label}.mcap"));
     let options = LaunchOptions {
         mode: Mode::Lockstep,
         record: Some(mcap.clone()),
@@ -273,7 +355,7 @@ fn one_run(
     let run = summary.run;
     Ok(EvalRow {
         scenario: run.scenario,
-        estimator: run.estimator.name().to_owned(),
+        estimator: job.label.clone(),
         rmse: run.rmse,
         stop_distance_m: run.stop_distance_m,
         stop_time_s: run.stop_time_s,

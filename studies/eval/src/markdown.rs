@@ -82,6 +82,75 @@ fn locks(report: &Report) -> String {
     table.render()
 }
 
+/// Closed loop with `--compare-models`: each learned variant's stop distance / gt's on our
+/// weights and on the compared ones, per scenario, and where each is better by more than 0.5 %.
+fn against_compared(report: &Report) -> String {
+    let pairs: Vec<(&String, &String)> = report
+        .estimators
+        .iter()
+        .filter_map(|theirs| {
+            let (ours, _) = theirs.split_once('@')?;
+            report
+                .estimators
+                .iter()
+                .find(|e| *e == ours)
+                .map(|ours| (ours, theirs))
+        })
+        .collect();
+    if pairs.is_empty() || report.loop_mode != "closed" {
+        return String::new();
+    }
+    let mut md =
+        String::from("\n## Our networks against the compared ones: stop distance / gt's\n\n");
+    let mut header = vec!["scenario".to_owned()];
+    for (ours, theirs) in &pairs {
+        header.extend([(*ours).clone(), (*theirs).clone()]);
+    }
+    let mut table = Table::left(header);
+    let mut tally = vec![(0usize, 0usize, 0usize); pairs.len()];
+    for s in &report.scenarios {
+        let Some(gt) = report.run(s, "gt") else {
+            continue;
+        };
+        let ratio = |e: &str| {
+            report
+                .run(s, e)
+                .map(|r| r.stop_distance_m / gt.stop_distance_m)
+        };
+        let mut cells = vec![s.clone()];
+        for (i, (ours, theirs)) in pairs.iter().enumerate() {
+            let (a, b) = (ratio(ours), ratio(theirs));
+            if let (Some(a), Some(b)) = (a, b) {
+                tally[i].2 += 1;
+                tally[i].0 += usize::from(a < b * 0.995);
+                tally[i].1 += usize::from(b < a * 0.995);
+            }
+            let show = |x: Option<f64>, bold: bool| {
+                x.map_or("–".to_owned(), |x| {
+                    if bold {
+                        format!("**{x:.3}**")
+                    } else {
+                        format!("{x:.3}")
+                    }
+                })
+            };
+            let a_better = matches!((a, b), (Some(a), Some(b)) if a < b * 0.995);
+            let b_better = matches!((a, b), (Some(a), Some(b)) if b < a * 0.995);
+            cells.extend([show(a, a_better), show(b, b_better)]);
+        }
+        table.row(cells);
+    }
+    md += &table.render();
+    md.push('\n');
+    for ((ours, theirs), (a, b, of)) in pairs.iter().zip(&tally) {
+        let _ = writeln!(
+            md,
+            "- {ours} better than {theirs} by more than 0.5 % in {a} of {of} scenarios; {theirs} better in {b}."
+        );
+    }
+    md
+}
+
 pub(crate) fn report(report: &Report, figures: &[(String, String)]) -> String {
     let mut md = String::new();
     let _ = writeln!(
@@ -110,6 +179,7 @@ pub(crate) fn report(report: &Report, figures: &[(String, String)]) -> String {
         );
         md += &locks(report);
     }
+    md += &against_compared(report);
     if !report.comparisons.is_empty() {
         let _ = writeln!(md, "\n## Against the paper's claims\n");
         let mut table = Table::new([

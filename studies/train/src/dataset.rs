@@ -27,6 +27,11 @@ pub struct DatasetConfig {
     pub validation_curves: usize,
     /// Seed of the split and of the noise.
     pub seed: u64,
+    /// Shuffle the pairs inside each training window (validation, test and the references keep
+    /// the live order): a network trained so answers the same whatever the pairs' order, as
+    /// the authors' published networks nearly do (their dataset builder has the option).
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub shuffle_window: bool,
 }
 
 impl Default for DatasetConfig {
@@ -41,6 +46,7 @@ impl Default for DatasetConfig {
             train_curves: 25,
             validation_curves: 5,
             seed: 1,
+            shuffle_window: false,
         }
     }
 }
@@ -55,6 +61,22 @@ pub struct Windows {
 }
 
 impl Windows {
+    /// Permutes the (λ, μ) pairs inside every window, each window its own permutation.
+    pub fn shuffle_pairs(&mut self, rng: &mut StdRng) {
+        let n = self.len();
+        if n == 0 {
+            return;
+        }
+        let width = self.inputs.len() / n;
+        for window in self.inputs.chunks_exact_mut(width) {
+            for i in (1..width / 2).rev() {
+                let j = rng.random_range(0..=i);
+                window.swap(2 * i, 2 * j);
+                window.swap(2 * i + 1, 2 * j + 1);
+            }
+        }
+    }
+
     pub fn len(&self) -> usize {
         self.targets.len()
     }
@@ -162,8 +184,13 @@ impl DatasetConfig {
             }
             w
         };
+        let mut train = windows(&split.train);
+        if self.shuffle_window {
+            // Its own generator, so that everything else is as without the option.
+            train.shuffle_pairs(&mut StdRng::seed_from_u64(self.seed ^ 0x5348_5546));
+        }
         Dataset {
-            train: windows(&split.train),
+            train,
             validation: windows(&split.validation),
             test: windows(&split.test),
             dry: windows(&[self.curves]),

@@ -55,16 +55,28 @@ pub struct PaperOptions {
     pub seed: u64,
     /// Folder for mlp-s.safetensors, mlp-d.safetensors and card.json.
     pub out: PathBuf,
+    /// Departures from the paper's recipe (docs/learning.md#training-recipe), each `None` or
+    /// `false` for the paper's.
+    pub batch_size: Option<usize>,
+    pub weight_decay: Option<f64>,
+    pub shuffle_window: bool,
 }
 
 /// `mlp-s` and `mlp-d` trained on the paper's dataset, written to `out` with their card; the
 /// card (its learning rows are the report) and where it went.
 pub fn train_paper(args: &PaperOptions) -> Result<(Card, PathBuf)> {
     let epochs = args.epochs;
+    if args.batch_size == Some(0) {
+        anyhow::bail!("--batch-size must be at least 1");
+    }
+    if let Some(decay) = args.weight_decay.filter(|d| !(d.is_finite() && *d >= 0.0)) {
+        anyhow::bail!("--weight-decay {decay} must be finite and ≥ 0");
+    }
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create {}", args.out.display()))?;
     let dataset_config = DatasetConfig {
         seed: args.seed,
+        shuffle_window: args.shuffle_window,
         ..DatasetConfig::default()
     };
     let dataset = dataset_config.generate();
@@ -83,9 +95,12 @@ pub fn train_paper(args: &PaperOptions) -> Result<(Card, PathBuf)> {
     let mut seconds = 0.0;
     let mut files = Vec::new();
     for (name, dropout) in [("mlp-s", 0.0), ("mlp-d", 0.075)] {
+        let paper = TrainConfig::paper(dropout, args.seed);
         let config = TrainConfig {
             epochs,
-            ..TrainConfig::paper(dropout, args.seed)
+            batch_size: args.batch_size.unwrap_or(paper.batch_size),
+            weight_decay: args.weight_decay.unwrap_or(paper.weight_decay),
+            ..paper
         };
         let (bar, report) = epoch_progress(name, config.epochs);
         let trained =
