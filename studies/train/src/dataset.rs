@@ -272,6 +272,40 @@ mod tests {
     use super::*;
 
     #[test]
+    fn shuffled_windows_keep_their_pairs_and_nothing_else_changes() {
+        let plain = DatasetConfig::default().generate();
+        let shuffled = DatasetConfig {
+            shuffle_window: true,
+            ..DatasetConfig::default()
+        }
+        .generate();
+        assert_eq!(plain.validation, shuffled.validation);
+        assert_eq!(plain.test, shuffled.test);
+        assert_eq!(plain.dry, shuffled.dry);
+        assert_eq!(plain.train.targets, shuffled.train.targets);
+        let pairs = |w: &[f32]| {
+            let mut p: Vec<(u32, u32)> = w
+                .chunks_exact(2)
+                .map(|p| (p[0].to_bits(), p[1].to_bits()))
+                .collect();
+            p.sort_unstable();
+            p
+        };
+        let width = plain.train.inputs.len() / plain.train.len();
+        let mut reordered = 0;
+        for (a, b) in plain
+            .train
+            .inputs
+            .chunks_exact(width)
+            .zip(shuffled.train.inputs.chunks_exact(width))
+        {
+            assert_eq!(pairs(a), pairs(b), "a window lost or split a pair");
+            reordered += usize::from(a != b);
+        }
+        assert!(reordered > plain.train.len() * 9 / 10, "{reordered} windows reordered");
+    }
+
+    #[test]
     fn counts_are_those_of_the_paper() {
         let d = DatasetConfig::default().generate();
         assert_eq!(d.config.windows_per_curve(), 951);

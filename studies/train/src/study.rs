@@ -3,7 +3,9 @@
 //! shown as they go.
 
 use crate::closed_loop::{self, Collect, Drivers};
-use crate::{evaluate, Card, DatasetConfig, EpochReport, LearningRow, TrainConfig, Windows};
+use crate::{
+    evaluate, Card, Dataset, DatasetConfig, EpochReport, LearningRow, TrainConfig, Windows,
+};
 use anyhow::{Context, Result};
 use indicatif::ProgressBar;
 use slipstream_estimator::learned::{self, LearnedConfig, McDropout};
@@ -62,16 +64,42 @@ pub struct PaperOptions {
     pub shuffle_window: bool,
 }
 
+impl PaperOptions {
+    fn check(&self) -> Result<()> {
+        if self.batch_size == Some(0) {
+            anyhow::bail!("--batch-size must be at least 1");
+        }
+        if let Some(decay) = self.weight_decay.filter(|d| !(d.is_finite() && *d >= 0.0)) {
+            anyhow::bail!("--weight-decay {decay} must be finite and ≥ 0");
+        }
+        Ok(())
+    }
+}
+
+/// The dataset's size in a line.
+fn describe(dataset: &Dataset) -> String {
+    let config = &dataset.config;
+    format!(
+        "dataset: {} curves × {} windows → train {} / validation {} / test {}; D, W, S {} each{}",
+        config.curves,
+        config.windows_per_curve(),
+        dataset.train.len(),
+        dataset.validation.len(),
+        dataset.test.len(),
+        dataset.dry.len(),
+        if config.shuffle_window {
+            "; training windows shuffled"
+        } else {
+            ""
+        }
+    )
+}
+
 /// `mlp-s` and `mlp-d` trained on the paper's dataset, written to `out` with their card; the
 /// card (its learning rows are the report) and where it went.
 pub fn train_paper(args: &PaperOptions) -> Result<(Card, PathBuf)> {
     let epochs = args.epochs;
-    if args.batch_size == Some(0) {
-        anyhow::bail!("--batch-size must be at least 1");
-    }
-    if let Some(decay) = args.weight_decay.filter(|d| !(d.is_finite() && *d >= 0.0)) {
-        anyhow::bail!("--weight-decay {decay} must be finite and ≥ 0");
-    }
+    args.check()?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create {}", args.out.display()))?;
     let dataset_config = DatasetConfig {
@@ -80,15 +108,7 @@ pub fn train_paper(args: &PaperOptions) -> Result<(Card, PathBuf)> {
         ..DatasetConfig::default()
     };
     let dataset = dataset_config.generate();
-    eprintln!(
-        "dataset: {} curves × {} windows → train {} / validation {} / test {}; D, W, S {} each",
-        dataset_config.curves,
-        dataset_config.windows_per_curve(),
-        dataset.train.len(),
-        dataset.validation.len(),
-        dataset.test.len(),
-        dataset.dry.len()
-    );
+    eprintln!("{}", describe(&dataset));
 
     let mut configs = Vec::new();
     let mut best_epochs = Vec::new();
