@@ -2,7 +2,8 @@
 
 use crate::learned::{self, Learned, LearnedConfig, ModelError, NetworkKind};
 use crate::variants::{
-    ChangeDetection, FixedSetPoint, GroundTruth, OptimalSlipEstimator, Rls, RlsConfig,
+    ChangeDetection, FixedSetPoint, GroundTruth, NoiseAdaptation, OptimalSlipEstimator, Rls,
+    RlsConfig,
 };
 use crate::{Estimator, InverseModelConfig};
 use slipstream_schemas::VariantCode;
@@ -54,6 +55,7 @@ impl EstimatorConfig {
         );
         let rls = RlsConfig {
             change_detection: (variant == VariantCode::RlsCd).then_some(ChangeDetection::DEFAULT),
+            noise_adaptation: (variant == VariantCode::RlsCd).then_some(NoiseAdaptation::DEFAULT),
             ..RlsConfig::default()
         };
         let mut learned = LearnedConfig::default();

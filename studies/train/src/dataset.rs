@@ -302,7 +302,10 @@ mod tests {
             assert_eq!(pairs(a), pairs(b), "a window lost or split a pair");
             reordered += usize::from(a != b);
         }
-        assert!(reordered > plain.train.len() * 9 / 10, "{reordered} windows reordered");
+        assert!(
+            reordered > plain.train.len() * 9 / 10,
+            "{reordered} windows reordered"
+        );
     }
 
     #[test]

@@ -6,7 +6,7 @@ mod rls;
 
 pub use fixed::FixedSetPoint;
 pub use gt::GroundTruth;
-pub use rls::{ChangeDetection, PeakFinder, Rls, RlsConfig};
+pub use rls::{ChangeDetection, NoiseAdaptation, PeakFinder, Rls, RlsConfig};
 
 use slipstream_schemas::VariantCode;
 

@@ -32,6 +32,32 @@ pub struct RlsConfig {
     /// Scale of the reported σ of λ̂* (1: as the covariance gives it), chosen so that the 2σ
     /// band covers about 95 % of ticks on the generalisation sweep.
     pub sigma_scale: f64,
+    /// `rls-cd`: adapt the change threshold and the covariance bound to the measured noise of
+    /// μ̂ (see [`NoiseAdaptation`]); `None` keeps them fixed.
+    pub noise_adaptation: Option<NoiseAdaptation>,
+}
+
+/// A guard against sensor noise. The fixed change threshold and covariance bound are right for
+/// the noise they were tuned at; under ten times that noise the threshold is crossed by noise
+/// alone (restarts every few dozen ticks) and the bounded covariance turns the noise into a
+/// wandering fit. So the filter keeps a robust running level of its innovations (a forgotten
+/// mean of |innovation|, each clipped at three times the level, so that a change of surface
+/// moves it little), and once that level exceeds `reference` the threshold grows in proportion
+/// and the covariance bound shrinks with its square: the fit then moves as far per tick, in
+/// noise, as at the reference noise. At and below the reference nothing changes.
+#[derive(serde::Serialize, Debug, Clone, Copy, PartialEq)]
+pub struct NoiseAdaptation {
+    /// The innovation level (mean |μ̂ − fit|) up to which the fixed settings hold.
+    pub reference: f64,
+    /// Weight of a new innovation in the level (1 / ticks of memory).
+    pub rate: f64,
+}
+
+impl NoiseAdaptation {
+    pub const DEFAULT: Self = Self {
+        reference: 0.008,
+        rate: 0.002,
+    };
 }
 
 /// A change of surface, told by the fit: |μ̂ − H(λ̂) θ| above `innovation` for `ticks`
@@ -62,6 +88,7 @@ impl Default for RlsConfig {
             max_covariance_trace: Some(100.0),
             change_detection: None,
             sigma_scale: 25.0,
+            noise_adaptation: None,
         }
     }
 }
@@ -182,6 +209,9 @@ pub struct Rls {
     residual_variance: f64,
     /// Standard deviation of the peak, from the covariance of θ through the peak's sensitivity.
     sigma: f64,
+    /// Robust level of the innovations (forgotten mean of clipped |innovation|), for
+    /// [`NoiseAdaptation`].
+    noise_level: f64,
 }
 
 impl Rls {
@@ -199,7 +229,16 @@ impl Rls {
             restarts: 0,
             residual_variance: 0.0,
             sigma: f64::NAN,
+            noise_level: config.noise_adaptation.map_or(0.0, |n| n.reference),
         }
+    }
+
+    /// How far the measured noise is above the reference: 1 at or below it (or without the
+    /// adaptation).
+    fn noise_factor(&self) -> f64 {
+        self.config
+            .noise_adaptation
+            .map_or(1.0, |n| (self.noise_level / n.reference).max(1.0))
     }
 
     /// σ of the peak λ* of the fitted curve: λ* solves f'(λ; θ) = 0, so dλ*/dθ = −∂f'/∂θ / f''
@@ -243,8 +282,13 @@ impl Rls {
         let innovation = friction - h.dot(&self.theta);
         let f = self.config.forgetting;
         self.residual_variance = f * self.residual_variance + (1.0 - f) * innovation * innovation;
+        if let Some(noise) = self.config.noise_adaptation {
+            let clipped = innovation.abs().min(3.0 * self.noise_level);
+            self.noise_level += noise.rate * (clipped - self.noise_level);
+        }
+        let noise = self.noise_factor();
         if let Some(change) = self.config.change_detection {
-            self.surprised = if innovation.abs() > change.innovation {
+            self.surprised = if innovation.abs() > change.innovation * noise {
                 self.surprised + 1
             } else {
                 0
@@ -263,6 +307,7 @@ impl Rls {
             // Symmetrise to keep rounding from breaking P = Pᵀ over thousands of updates.
             let mut covariance = (covariance + covariance.transpose()) * 0.5;
             if let Some(max) = self.config.max_covariance_trace {
+                let max = max / (noise * noise);
                 let trace = covariance.trace();
                 if trace > max {
                     covariance *= max / trace;
@@ -372,6 +417,51 @@ mod tests {
                 "{surface}: {peak}"
             );
         }
+    }
+
+    /// `rls-cd` held at one slip on dry asphalt (as in closed loop), μ̂ with noise of standard
+    /// deviation `sigma`, low-passed over about ten ticks as the inverse model's differentiator
+    /// leaves it (deterministic); its restarts and its final peak.
+    fn held(sigma: f64, adapt: bool) -> (u64, f64) {
+        let friction = Friction::of_surface(SurfaceCode::DryAsphalt).unwrap();
+        let mut rls = Rls::new(RlsConfig {
+            change_detection: Some(ChangeDetection::DEFAULT),
+            noise_adaptation: adapt.then_some(NoiseAdaptation::DEFAULT),
+            ..RlsConfig::default()
+        });
+        let mut state = 0x2545_f491_4f6c_dd1du64;
+        let mut uniform = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        let (mut peak, mut noise) = (0.0, 0.0);
+        let a: f64 = 0.9;
+        for k in 0..8000 {
+            // A sweep up to the set point first, then the set point held.
+            let slip = if k < 400 { 0.15 * k as f64 / 400.0 } else { 0.15 };
+            let white: f64 = (0..12).map(|_| uniform()).sum::<f64>() * sigma;
+            noise = a * noise + (1.0 - a * a).sqrt() * white;
+            rls.update(slip, friction.mu(slip) + noise);
+            peak = rls.peaks.peak(&rls.theta);
+        }
+        (rls.restarts(), peak)
+    }
+
+    #[test]
+    fn noise_adaptation_keeps_the_detector_quiet_under_ten_times_the_noise() {
+        // At the tuned noise (μ̂ noise about 0.003) the adaptation changes little…
+        let (quiet, adapted_quiet) = (held(0.003, false), held(0.003, true));
+        assert!(quiet.0 <= 1 && adapted_quiet.0 <= 1, "{quiet:?} {adapted_quiet:?}");
+        assert!((quiet.1 - adapted_quiet.1).abs() < 0.015, "{quiet:?} {adapted_quiet:?}");
+        // …at ten times it, the fixed threshold restarts again and again on noise alone, and
+        // the adapted one seldom does.
+        let (fixed, _) = held(0.03, false);
+        let (adapted, peak) = held(0.03, true);
+        assert!(fixed >= 50, "{fixed} restarts with the fixed threshold");
+        assert!(adapted <= fixed / 10, "{adapted} restarts adapted, {fixed} fixed");
+        assert!((peak - 0.17).abs() < 0.05, "adapted peak {peak}");
     }
 
     #[test]
