@@ -35,7 +35,7 @@ pub struct TrainArgs {
     #[arg(long, conflicts_with = "closed_loop")]
     weight_decay: Option<f64>,
     /// Shuffle the pairs inside each training window (the authors' `--shuffleWindow`).
-    #[arg(long, conflicts_with = "closed_loop")]
+    #[arg(long)]
     shuffle_window: bool,
     /// With --closed-loop: new runways per round.
     #[arg(long, default_value_t = 200, requires = "closed_loop")]
@@ -51,6 +51,7 @@ pub fn train(args: TrainArgs) -> Result<()> {
             epochs: args.epochs.unwrap_or(20),
             seed: args.seed,
             out: args.out,
+            shuffle_window: args.shuffle_window,
         })?;
         println!("round  windows  validation RMSE  best epoch");
         for r in &card.rounds {

@@ -196,6 +196,10 @@ pub struct ClosedLoopCard {
     pub validation_windows: usize,
     pub keep_every_sample: u64,
     pub training: TrainConfig,
+    /// Whether the pairs inside each training window were shuffled (validation keeps the live
+    /// order).
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub shuffle_window: bool,
     pub rounds: Vec<Round>,
 }
 
@@ -215,6 +219,8 @@ pub struct ClosedLoopOptions {
     pub seed: u64,
     /// Folder for mlp-cl.safetensors and mlp-cl.card.json.
     pub out: PathBuf,
+    /// Shuffle the pairs inside each training window, every round anew.
+    pub shuffle_window: bool,
 }
 
 /// Collects one round's windows with a progress bar.
@@ -292,7 +298,18 @@ pub fn train_closed_loop(args: &ClosedLoopOptions) -> Result<(ClosedLoopCard, Pa
             windows.len()
         );
         let (bar, report) = epoch_progress("mlp-cl", config.epochs);
-        let trained = crate::train_on(&windows, &validation, &config, report)
+        let shuffled;
+        let training = if args.shuffle_window {
+            let mut copy = windows.clone();
+            copy.shuffle_pairs(&mut rand::SeedableRng::seed_from_u64(
+                args.seed ^ (round as u64) << 32,
+            ));
+            shuffled = copy;
+            &shuffled
+        } else {
+            &windows
+        };
+        let trained = crate::train_on(training, &validation, &config, report)
             .with_context(|| format!("training mlp-cl, round {round}"))?;
         bar.finish();
         write_atomically(&scratch.join("mlp-cl.safetensors"), &trained.safetensors)?;
@@ -320,6 +337,7 @@ pub fn train_closed_loop(args: &ClosedLoopOptions) -> Result<(ClosedLoopCard, Pa
         validation_windows: validation.len(),
         keep_every_sample: Collect::default().keep_every,
         training: config,
+        shuffle_window: args.shuffle_window,
         rounds,
     };
     let card_path = args.out.join("mlp-cl.card.json");

@@ -440,7 +440,11 @@ mod tests {
         let a: f64 = 0.9;
         for k in 0..8000 {
             // A sweep up to the set point first, then the set point held.
-            let slip = if k < 400 { 0.15 * k as f64 / 400.0 } else { 0.15 };
+            let slip = if k < 400 {
+                0.15 * k as f64 / 400.0
+            } else {
+                0.15
+            };
             let white: f64 = (0..12).map(|_| uniform()).sum::<f64>() * sigma;
             noise = a * noise + (1.0 - a * a).sqrt() * white;
             rls.update(slip, friction.mu(slip) + noise);
@@ -453,14 +457,23 @@ mod tests {
     fn noise_adaptation_keeps_the_detector_quiet_under_ten_times_the_noise() {
         // At the tuned noise (μ̂ noise about 0.003) the adaptation changes little…
         let (quiet, adapted_quiet) = (held(0.003, false), held(0.003, true));
-        assert!(quiet.0 <= 1 && adapted_quiet.0 <= 1, "{quiet:?} {adapted_quiet:?}");
-        assert!((quiet.1 - adapted_quiet.1).abs() < 0.015, "{quiet:?} {adapted_quiet:?}");
+        assert!(
+            quiet.0 <= 1 && adapted_quiet.0 <= 1,
+            "{quiet:?} {adapted_quiet:?}"
+        );
+        assert!(
+            (quiet.1 - adapted_quiet.1).abs() < 0.015,
+            "{quiet:?} {adapted_quiet:?}"
+        );
         // …at ten times it, the fixed threshold restarts again and again on noise alone, and
         // the adapted one seldom does.
         let (fixed, _) = held(0.03, false);
         let (adapted, peak) = held(0.03, true);
         assert!(fixed >= 50, "{fixed} restarts with the fixed threshold");
-        assert!(adapted <= fixed / 10, "{adapted} restarts adapted, {fixed} fixed");
+        assert!(
+            adapted <= fixed / 10,
+            "{adapted} restarts adapted, {fixed} fixed"
+        );
         assert!((peak - 0.17).abs() < 0.05, "adapted peak {peak}");
     }
 
