@@ -190,7 +190,13 @@ fn learned_variants_run_closed_loop_deterministically() {
         assert_eq!(a, b);
         assert!(a.stopped, "{variant}: {a:?}");
         match variant {
-            VariantCode::MlpS => assert!(sigmas.iter().all(|s| s.is_nan())),
+            // Without dropout passes: the constant calibrated on the sweep.
+            VariantCode::MlpS => assert!(
+                sigmas
+                    .iter()
+                    .all(|s| *s == slipstream_estimator::learned::LearnedConfig::MLP_S_SIGMA),
+                "{variant}"
+            ),
             _ => assert!(
                 sigmas.iter().all(|s| s.is_finite() && *s >= 0.0),
                 "{variant}"

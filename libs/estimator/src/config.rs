@@ -42,6 +42,9 @@ impl EstimatorConfig {
     pub const OUTPUT_FILTER_TAU_S: f64 = 0.15;
     /// Default set point of `fixed`: a typical fixed-slip anti-skid target.
     pub const DEFAULT_FIXED_SLIP: f64 = 0.1;
+    /// σ of `fixed`: its 2σ band holds λ* on 90 % of the generalisation sweep's ticks
+    /// (docs/estimators.md#fixed).
+    pub const FIXED_SIGMA: f64 = 0.15;
 
     /// The default configuration of a variant.
     pub fn for_variant(variant: VariantCode) -> Self {
@@ -59,6 +62,11 @@ impl EstimatorConfig {
             ..RlsConfig::default()
         };
         let mut learned = LearnedConfig::default();
+        learned.constant_sigma = match variant {
+            VariantCode::MlpS => Some(LearnedConfig::MLP_S_SIGMA),
+            VariantCode::MlpCl => Some(LearnedConfig::MLP_CL_SIGMA),
+            _ => None,
+        };
         if variant == VariantCode::MlpCl {
             learned.warm_up_ticks = 0;
         }
@@ -110,6 +118,7 @@ impl EstimatorConfig {
             VariantCode::Oracle => Box::new(GroundTruth::new(true)),
             VariantCode::Fixed => Box::new(FixedSetPoint {
                 slip: self.fixed_slip,
+                sigma: Self::FIXED_SIGMA,
             }),
             VariantCode::Rls | VariantCode::RlsCd => Box::new(Rls::new(self.rls)),
             VariantCode::MlpS | VariantCode::MlpD | VariantCode::Kal | VariantCode::MlpCl => {

@@ -62,8 +62,18 @@ pub struct LearnedConfig {
     /// stops up to 1.9 % longer).
     pub warm_up_ticks: u64,
     pub kalman: KalmanConfig,
+    /// The σ offered by a network without dropout passes (`mlp-s`, `mlp-cl`): a constant,
+    /// calibrated on the generalisation sweep (docs/estimators.md#sigma-of-the-networks-without-dropout).
+    pub constant_sigma: Option<f64>,
     /// Where the weights come from.
     pub models: ModelSource,
+}
+
+impl LearnedConfig {
+    /// `mlp-s`'s σ: its 2σ band holds λ* on 94.5 % of the generalisation sweep's ticks.
+    pub const MLP_S_SIGMA: f64 = 0.17;
+    /// `mlp-cl`'s σ: 96 % of the sweep's ticks.
+    pub const MLP_CL_SIGMA: f64 = 0.11;
 }
 
 impl Default for LearnedConfig {
@@ -77,6 +87,7 @@ impl Default for LearnedConfig {
             tau_inverse: None,
             warm_up_ticks: 200,
             kalman: KalmanConfig::default(),
+            constant_sigma: None,
             models: ModelSource::Shipped,
         }
     }
@@ -180,7 +191,7 @@ impl Learned {
                 let y = f64::from(self.net.forward(&self.window));
                 RawEstimate {
                     optimal_slip: y.clamp(lo, hi),
-                    sigma: f64::NAN,
+                    sigma: self.config.constant_sigma.unwrap_or(f64::NAN),
                     valid: y.is_finite(),
                 }
             }

@@ -5,6 +5,8 @@ use slipstream_schemas::VariantCode;
 #[derive(Debug, Clone)]
 pub struct FixedSetPoint {
     pub slip: f64,
+    /// The σ it offers: a constant, the spread of the runways' λ* about `slip`.
+    pub sigma: f64,
 }
 
 impl OptimalSlipEstimator for FixedSetPoint {
@@ -15,7 +17,7 @@ impl OptimalSlipEstimator for FixedSetPoint {
     fn estimate(&mut self, _input: &EstimatorInput) -> RawEstimate {
         RawEstimate {
             optimal_slip: self.slip,
-            sigma: f64::NAN,
+            sigma: self.sigma,
             valid: true,
         }
     }
