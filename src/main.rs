@@ -53,6 +53,12 @@ enum Command {
     Sweep(sweep::SweepArgs),
     /// List the scenario suite.
     Scenarios,
+    /// The sample layouts for other languages: `--python` prints them as ctypes structures
+    /// (the source of python/slipstream_tools/samples.py).
+    Schemas {
+        #[arg(long, required = true)]
+        python: bool,
+    },
     /// Networks for the learned variants: `models check DIR` says whether a folder fits.
     #[command(subcommand)]
     Models(models::ModelsCommand),
@@ -95,6 +101,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Sim(args) => sim(args),
         Command::Run(args) => run_stack(args),
         Command::Scenarios => scenarios(),
+        Command::Schemas { .. } => emit(&slipstream_schemas::python::module()),
         Command::Inspect { file } => inspect(&file),
         Command::Recover { input, output } => {
             let r = slipstream_recorder::recover(&input, &output)?;

@@ -187,3 +187,19 @@ fn train_writes_models_and_card_that_sim_can_use() {
     );
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn the_python_sample_layouts_are_generated_from_the_schemas() {
+    let out = slipstream(&["schemas", "--python"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let committed = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/python/slipstream_tools/samples.py"
+    ))
+    .unwrap();
+    assert!(
+        String::from_utf8_lossy(&out.stdout) == committed,
+        "python/slipstream_tools/samples.py is not what the schemas give: run \
+         `slipstream schemas --python > python/slipstream_tools/samples.py`"
+    );
+}

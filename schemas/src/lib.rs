@@ -9,6 +9,7 @@
 #![forbid(unsafe_op_in_unsafe_fn)]
 
 mod codes;
+pub mod python;
 mod samples;
 
 pub use codes::{CodeError, LogLevel, LoopMode, Role, SurfaceCode, VariantCode};

@@ -256,6 +256,23 @@ fn validation_windows(
     Ok((runs, windows))
 }
 
+/// The windows a round trains on: all so far, with their pairs shuffled anew each round under
+/// `--shuffle-window`.
+fn shuffled_for_round<'a>(
+    windows: &'a Windows,
+    args: &ClosedLoopOptions,
+    round: usize,
+) -> std::borrow::Cow<'a, Windows> {
+    if !args.shuffle_window {
+        return std::borrow::Cow::Borrowed(windows);
+    }
+    let mut copy = windows.clone();
+    copy.shuffle_pairs(&mut rand::SeedableRng::seed_from_u64(
+        args.seed ^ (round as u64) << 32,
+    ));
+    std::borrow::Cow::Owned(copy)
+}
+
 /// `mlp-cl`: DAgger rounds over a sweep's runways, each collecting closed-loop windows (the
 /// network of the round before driving) and training on all windows so far; the weights and
 /// card written to `out`. The card, the weights' path and the card's.
@@ -298,18 +315,8 @@ pub fn train_closed_loop(args: &ClosedLoopOptions) -> Result<(ClosedLoopCard, Pa
             windows.len()
         );
         let (bar, report) = epoch_progress("mlp-cl", config.epochs);
-        let shuffled;
-        let training = if args.shuffle_window {
-            let mut copy = windows.clone();
-            copy.shuffle_pairs(&mut rand::SeedableRng::seed_from_u64(
-                args.seed ^ (round as u64) << 32,
-            ));
-            shuffled = copy;
-            &shuffled
-        } else {
-            &windows
-        };
-        let trained = crate::train_on(training, &validation, &config, report)
+        let training = shuffled_for_round(&windows, args, round);
+        let trained = crate::train_on(&training, &validation, &config, report)
             .with_context(|| format!("training mlp-cl, round {round}"))?;
         bar.finish();
         write_atomically(&scratch.join("mlp-cl.safetensors"), &trained.safetensors)?;
