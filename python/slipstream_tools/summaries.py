@@ -76,3 +76,36 @@ def bench_live(out: str | Path, pairs: int) -> Iterator[str]:
             live = r["live"]
             line += f", bridge CPU {live['cpu_share'] * 100:.1f} % of a core, forwarded {total(live['forwarded'])}, not received {total(live['lost'])}"
         yield line
+
+
+def cyclictest_histogram(path: str | Path) -> dict:
+    """The wakes of a ``cyclictest -h N --histfile=PATH`` run (one thread): how many, how many
+    at least 1 ms late (the buckets ≥ 1000 µs and the overflows past N), and the latest [µs]."""
+    wakes = late = 0
+    latest = 0
+    overflows = 0
+    with open(path, encoding="utf-8") as f:
+        for line in f:
+            if line.startswith("# Max Latencies:"):
+                latest = int(line.split(":")[1].split()[0])
+            elif line.startswith("# Histogram Overflows:"):
+                overflows = int(line.split(":")[1].split()[0])
+            elif line and line[0].isdigit():
+                bucket, count = (int(x) for x in line.split()[:2])
+                wakes += count
+                late += count if bucket >= 1000 else 0
+    return {"wakes": wakes + overflows, "late_1ms": late + overflows, "max_us": latest}
+
+
+def host_jitter(run_path: str | Path, histogram_path: str | Path) -> Iterator[str]:
+    """``scripts/host-jitter``: the realtime run's overruns and misses beside the host's own
+    late wakes (≥ 1 ms) in the same minute."""
+    s = load_json(run_path)
+    h = cyclictest_histogram(histogram_path)
+    l = s["loop_latency_us"]
+    yield (f"host (cyclictest, 1 ms period, SCHED_FIFO): {h['wakes']} wakes, "
+           f"{h['late_1ms']} at least 1 ms late, latest {h['max_us'] / 1000:.1f} ms")
+    yield (f"stack ({s['scenario']}, {s['estimator']}, realtime): {s['ticks']} ticks, "
+           f"{s['overruns']} overruns ({s['skipped_ticks']} ticks skipped), "
+           f"{s['deadline_misses']} deadline misses, loop p99 {l['p99']:.0f} µs")
+    yield f"overruns / host late wakes: {s['overruns']} / {h['late_1ms']}"
