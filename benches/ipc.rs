@@ -74,6 +74,22 @@ impl<const N: usize> End<N> {
         }
     }
 
+    /// Offers a zero sample until it comes back (the peers, once connected, pass it on), then
+    /// lets the echoes settle and drops them.
+    fn handshake(&self, wait: Wait) {
+        'connected: loop {
+            self.send([0; N], wait);
+            let until = Instant::now() + Duration::from_millis(5);
+            while Instant::now() < until {
+                if self.subscriber.receive().unwrap().is_some() {
+                    break 'connected;
+                }
+            }
+        }
+        std::thread::sleep(Duration::from_millis(20));
+        while self.subscriber.receive().unwrap().is_some() {}
+    }
+
     fn receive(&self, wait: Wait) -> [u64; N] {
         let start = Instant::now();
         loop {
@@ -132,18 +148,7 @@ fn ping(mode: &str) -> (u64, u64) {
         .spawn()
         .unwrap();
     let end: End = end(&run, "ping", "pong");
-    // Handshake: offer 0 until the peer, once connected, echoes it.
-    'connected: loop {
-        end.send([0, 0], wait);
-        let until = Instant::now() + Duration::from_millis(5);
-        while Instant::now() < until {
-            if end.subscriber.receive().unwrap().is_some() {
-                break 'connected;
-            }
-        }
-    }
-    std::thread::sleep(Duration::from_millis(20));
-    while end.subscriber.receive().unwrap().is_some() {}
+    end.handshake(wait);
     let mut one_way = Vec::with_capacity(ROUND_TRIPS);
     for i in 0..ROUND_TRIPS as u64 {
         let t = Instant::now();
@@ -195,18 +200,7 @@ fn ring() -> (u64, u64) {
         .collect();
     let end = ring_end(&run, "a", "b");
     let wait = Wait::SpinThenBlock;
-    // Handshake: offer 0 until it comes round.
-    'connected: loop {
-        end.send([0; TOKEN_WORDS], wait);
-        let until = Instant::now() + Duration::from_millis(5);
-        while Instant::now() < until {
-            if end.subscriber.receive().unwrap().is_some() {
-                break 'connected;
-            }
-        }
-    }
-    std::thread::sleep(Duration::from_millis(20));
-    while end.subscriber.receive().unwrap().is_some() {}
+    end.handshake(wait);
     let mut rounds = Vec::with_capacity(ROUND_TRIPS);
     for i in 0..ROUND_TRIPS as u64 {
         let mut token = [0; TOKEN_WORDS];

@@ -192,9 +192,12 @@ fn jobs(
             .copied()
             .filter(|v| NetworkKind::of(*v).is_some())
             .collect();
-        let mut kinds: Vec<NetworkKind> =
-            learned.iter().filter_map(|v| NetworkKind::of(*v)).collect();
-        kinds.dedup();
+        let mut kinds: Vec<NetworkKind> = Vec::new();
+        for kind in learned.iter().filter_map(|v| NetworkKind::of(*v)) {
+            if !kinds.contains(&kind) {
+                kinds.push(kind);
+            }
+        }
         let problems: Vec<String> = check_dir(dir, &kinds)
             .into_iter()
             .flat_map(|c| {

@@ -2,7 +2,7 @@
 //! exactly what does not: every problem of every file, each naming its tensor and what to do,
 //! where loading stops at the first.
 
-use super::model::{parse, NetworkKind, TENSORS};
+use super::model::{parse, read_dropout, NetworkKind, TENSORS};
 use safetensors::{Dtype, SafeTensors};
 use slipstream_schemas::VariantCode;
 use std::path::{Path, PathBuf};
@@ -189,22 +189,10 @@ fn check_tensors(tensors: &SafeTensors<'_>, problems: &mut Vec<String>) -> bool 
 }
 
 fn check_dropout(kind: NetworkKind, bytes: &[u8], check: &mut NetworkCheck) {
-    let Ok((_, metadata)) = SafeTensors::read_metadata(bytes) else {
-        return;
-    };
-    let value = metadata
-        .metadata()
-        .as_ref()
-        .and_then(|m| m.get("dropout"))
-        .cloned();
-    let p = match value.as_deref().map(str::parse::<f32>) {
-        None => 0.0,
-        Some(Ok(p)) if (0.0..1.0).contains(&p) => p,
-        Some(_) => {
-            check.problems.push(format!(
-                "metadata `dropout` = {:?} is not a probability in [0, 1)",
-                value.unwrap_or_default()
-            ));
+    let p = match read_dropout(&check.file.display().to_string(), bytes) {
+        Ok(p) => p,
+        Err(e) => {
+            check.problems.push(e.to_string());
             return;
         }
     };

@@ -187,7 +187,7 @@ pub fn flush_subnormals(values: &mut [f32]) {
     }
 }
 
-fn read_dropout(file: &str, bytes: &[u8]) -> Result<f32, ModelError> {
+pub(crate) fn read_dropout(file: &str, bytes: &[u8]) -> Result<f32, ModelError> {
     let (_, metadata) = SafeTensors::read_metadata(bytes).map_err(|e| ModelError::Format {
         file: file.to_owned(),
         reason: e.to_string(),
