@@ -81,15 +81,20 @@ impl Friction {
     /// (λ < 0) pushes instead of braking.
     #[inline]
     pub fn mu(&self, slip: f64) -> f64 {
-        let s = slip.abs();
-        let mu = match *self {
+        self.curve(slip.abs()).copysign(slip)
+    }
+
+    /// The curve's formula at slip s ≥ 0, sign and all (negative where a curve falls below
+    /// zero, which [`Friction::mu`] folds back up).
+    #[inline]
+    fn curve(&self, s: f64) -> f64 {
+        match *self {
             Self::Burckhardt { c1, c2, c3 } => c1 * (1.0 - (-c2 * s).exp()) - c3 * s,
             Self::Pacejka { b, c, d, e } => {
                 let bs = b * s;
                 d * (c * (bs - e * (bs - bs.atan())).atan()).sin()
             }
-        };
-        mu.copysign(slip)
+        }
     }
 
     /// The steepest slope dμ/dλ of the curve, reached at λ = 0; it sets the stiffness of the
@@ -113,6 +118,15 @@ impl Friction {
             }
             _ => numeric_argmax(|s| self.mu(s), 0.0, 1.0),
         }
+    }
+
+    /// The friction a locked wheel keeps (λ = 1), as a share of the peak μ*. Measured tyres keep
+    /// most of their grip when they slide (the named surfaces 0.61–0.74); a curve whose share is
+    /// 0 or less has a slip short of a lock at which the tyre bears no force at all, where a
+    /// wheel with the brake off cannot spin back up (docs/physics.md#friction-curves). Taken
+    /// from the formula itself: [`Friction::mu`] is odd in λ, so it folds a negative value up.
+    pub fn locked_share(&self) -> f64 {
+        self.curve(1.0) / self.optimum().friction
     }
 }
 
@@ -220,6 +234,24 @@ mod tests {
             friction.mu(opt.slip + 0.01) < opt.friction
                 && friction.mu(opt.slip - 0.01) < opt.friction
         );
+    }
+
+    #[test]
+    fn named_surfaces_keep_most_of_their_grip_locked_and_a_steep_curve_none() {
+        for code in SurfaceCode::ALL {
+            if let Some(f) = Friction::of_surface(*code) {
+                let share = f.locked_share();
+                assert!((0.5..=1.0).contains(&share), "{code:?}: {share}");
+            }
+        }
+        // The runway of a sweep run that no estimator but the truth stopped on: by the formula
+        // its friction is zero at a slip of 0.85 and negative beyond.
+        let steep = Friction::Burckhardt {
+            c1: 0.456,
+            c2: 33.64,
+            c3: 0.538,
+        };
+        assert!(steep.locked_share() < 0.0, "{}", steep.locked_share());
     }
 
     #[test]

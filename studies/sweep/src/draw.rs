@@ -101,8 +101,9 @@ fn surface(draw: &RandomDraw, rng: &mut StdRng) -> (String, &'static str) {
         return (format!("surface = \"{}\"", code.name()), "named");
     }
     let burckhardt = pick < draw.weights[0] + draw.weights[1];
-    // A curve whose peak is not a usable slip is drawn again (the generator moves on, so the
-    // result is still a function of the run alone).
+    // A curve whose peak is not a usable slip, or that keeps less of its grip at a locked wheel
+    // than the spec asks, is drawn again (the generator moves on, so the result is still a
+    // function of the run alone).
     for _ in 0..1000 {
         let (text, friction) = if burckhardt {
             let [c1, c2, c3] = draw.burckhardt.map(|r| uniform(rng, r));
@@ -119,7 +120,12 @@ fn surface(draw: &RandomDraw, rng: &mut StdRng) -> (String, &'static str) {
         };
         let usable = friction.validated().is_ok_and(|f| {
             let peak = f.optimum();
-            peak.slip > 0.02 && peak.slip < 0.5 && peak.friction > 0.05
+            peak.slip > 0.02
+                && peak.slip < 0.5
+                && peak.friction > 0.05
+                && draw
+                    .min_locked_share
+                    .is_none_or(|least| f.locked_share() >= least)
         });
         if usable {
             return (text, if burckhardt { "burckhardt" } else { "pacejka" });
@@ -213,6 +219,55 @@ mod tests {
             );
         }
         assert_ne!(spec.draw(1).text, spec.draw(2).text);
+    }
+
+    /// The least locked-wheel share of the run's drawn curves.
+    fn least_locked_share(drawn: &Drawn) -> f64 {
+        let scenario = slipstream_scenarios::parse("drawn.toml", &drawn.text).unwrap();
+        scenario
+            .runway
+            .segments()
+            .iter()
+            .map(|s| s.friction.locked_share())
+            .fold(f64::INFINITY, f64::min)
+    }
+
+    #[test]
+    fn a_least_locked_share_redraws_only_the_runs_that_had_a_steeper_curve() {
+        let spec = spec();
+        let least = spec_draw(&spec)
+            .min_locked_share
+            .expect("generalisation sets it");
+        let mut open = spec.clone();
+        if let Draw::Random(draw) = &mut open.draw {
+            draw.min_locked_share = None;
+        }
+        let mut redrawn = 0;
+        for run in 0..300 {
+            let (kept, any) = (spec.draw(run), open.draw(run));
+            assert!(
+                least_locked_share(&kept) >= least,
+                "run {run}\n{}",
+                kept.text
+            );
+            if least_locked_share(&any) >= least {
+                assert_eq!(
+                    kept, any,
+                    "run {run} had no steep curve but was drawn again"
+                );
+            } else {
+                redrawn += 1;
+            }
+        }
+        // Without the bound some runs have a curve that bears no force short of a lock.
+        assert!(redrawn > 10, "{redrawn} of 300 runs redrawn");
+    }
+
+    fn spec_draw(spec: &Spec) -> &RandomDraw {
+        match &spec.draw {
+            Draw::Random(draw) => draw,
+            Draw::Suite { .. } => panic!("generalisation draws random runways"),
+        }
     }
 
     #[test]

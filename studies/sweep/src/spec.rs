@@ -61,6 +61,7 @@ struct RawDraw {
     stop_speed_mps: f64,
     #[serde(default = "time_limit")]
     time_limit_s: f64,
+    min_locked_share: Option<Spanned<f64>>,
 }
 
 fn both_bases() -> Vec<Spanned<String>> {
@@ -148,6 +149,9 @@ pub struct RandomDraw {
     pub vehicles: Vec<String>,
     pub stop_speed_mps: f64,
     pub time_limit_s: f64,
+    /// A drawn curve must keep at least this share of its peak friction at a locked wheel
+    /// (`Friction::locked_share`); `None` draws any curve with a usable peak.
+    pub min_locked_share: Option<f64>,
 }
 
 /// A parsed sweep spec.
@@ -298,7 +302,24 @@ fn random_draw(src: &Source<'_>, raw: &RawDraw) -> Result<RandomDraw, ScenarioEr
         vehicles: raw.vehicles.iter().map(|v| v.get_ref().clone()).collect(),
         stop_speed_mps: raw.stop_speed_mps,
         time_limit_s: raw.time_limit_s,
+        min_locked_share: locked_share(src, raw.min_locked_share.as_ref())?,
     })
+}
+
+/// The least share of its peak a drawn curve keeps at a locked wheel: below 1.
+fn locked_share(
+    src: &Source<'_>,
+    raw: Option<&Spanned<f64>>,
+) -> Result<Option<f64>, ScenarioError> {
+    let Some(raw) = raw else { return Ok(None) };
+    let share = *raw.get_ref();
+    if !(share.is_finite() && share < 1.0) {
+        return Err(src.at(
+            raw,
+            format!("min_locked_share must be a share of the peak friction below 1 (0.3: a locked wheel keeps 30 % of the peak), got {share}"),
+        ));
+    }
+    Ok(Some(share))
 }
 
 /// The `[low, high]` number of segments, within 1–4.
