@@ -158,6 +158,12 @@ struct RunArgs {
     #[arg(long, value_name = "HZ", default_value_t = slipstream_run::DEFAULT_LIVE_RATE_HZ,
           requires = "live")]
     live_rate: f64,
+    /// Run this program in place of slipstream-estimator (through `sh -c`, so it may carry
+    /// arguments), say `python3 python/examples/fixed.py`: it reads the run from its environment
+    /// and answers each measurement with an estimate (docs/python.md). `--estimator` then only
+    /// labels the run.
+    #[arg(long, value_name = "CMD")]
+    estimator_cmd: Option<String>,
     /// The scheduling study's settings (docs/timing.md#scheduling-and-placement).
     #[command(flatten, next_help_heading = "Scheduling")]
     scheduling: slipstream_run::Scheduling,
@@ -211,6 +217,7 @@ fn run_stack(args: RunArgs) -> Result<()> {
                 address,
                 rate_hz: args.live_rate,
             }),
+        estimator_cmd: args.estimator_cmd.clone(),
     };
     let summary = slipstream_services::launch(spec, options)?;
     if args.sim.json {

@@ -69,6 +69,19 @@ pub fn die_with_parent(launcher_pid: Option<i32>) {
     }
 }
 
+/// Makes the process `command` starts get SIGTERM when this one dies: [`die_with_parent`] for a
+/// program that cannot call it itself (an estimator command).
+pub fn end_with_this_process(command: &mut std::process::Command) {
+    use std::os::unix::process::CommandExt;
+    // SAFETY: prctl(2) is async-signal-safe, and the closure touches nothing else between fork
+    // and exec; the setting survives the exec.
+    unsafe {
+        command.pre_exec(|| {
+            nix::sys::prctl::set_pdeathsig(Signal::SIGTERM).map_err(std::io::Error::from)
+        });
+    }
+}
+
 /// Exit code of a process stopped by SIGTERM or SIGINT: 128 + SIGTERM, as shells report it.
 pub const TERMINATED_EXIT_CODE: u8 = 143;
 

@@ -57,6 +57,14 @@ pub struct Manifest {
     pub run_args: Vec<String>,
     /// SHA-256 of each model file, by file name (`mlp-s.safetensors`, …).
     pub models: BTreeMap<String, String>,
+    /// The vehicle's parameters (mass_kg, wheel_inertia_kgm2, …), a JSON object (null in files
+    /// written before it was kept): what a reader needs to invert the measurements.
+    #[serde(default)]
+    pub vehicle: serde_json::Value,
+    /// The command that ran in place of `slipstream-estimator` (`run --estimator-cmd`), if one
+    /// did: the run's estimates are that program's, and `estimator` only labels the run.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub estimator_cmd: Option<String>,
 }
 
 /// Why a metadata record is not a manifest.
@@ -111,7 +119,16 @@ impl Manifest {
                 .join(" "),
             run_args: spec.to_args(),
             models,
+            vehicle: json(serde_json::to_value(config.scenario.vehicle)),
+            estimator_cmd: None,
         }
+    }
+
+    /// The manifest of a run whose estimator is the program `cmd` (`run --estimator-cmd`).
+    pub fn with_estimator_cmd(mut self, cmd: &str) -> Self {
+        self.command_line += &format!(" --estimator-cmd '{}'", cmd.replace('\'', "'\\''"));
+        self.estimator_cmd = Some(cmd.to_owned());
+        self
     }
 
     /// The manifest as the key–value pairs of an MCAP metadata record: text fields as they
@@ -148,6 +165,12 @@ impl Manifest {
         );
         for (file, hash) in &self.models {
             put(&format!("model/{file}"), hash.clone());
+        }
+        if !self.vehicle.is_null() {
+            put("vehicle", self.vehicle.to_string());
+        }
+        if let Some(cmd) = &self.estimator_cmd {
+            put("estimator_cmd", cmd.clone());
         }
         m
     }
@@ -210,6 +233,14 @@ impl Manifest {
                 .iter()
                 .filter_map(|(k, v)| Some((k.strip_prefix("model/")?.to_owned(), v.clone())))
                 .collect(),
+            vehicle: match m.get("vehicle") {
+                None => serde_json::Value::Null,
+                Some(text) => serde_json::from_str(text).map_err(|e| ManifestError::Bad {
+                    field: "vehicle",
+                    reason: e.to_string(),
+                })?,
+            },
+            estimator_cmd: m.get("estimator_cmd").cloned(),
         })
     }
 }
@@ -266,6 +297,7 @@ mod tests {
         let manifest = Manifest::new(&spec, &config, Mode::Realtime, &scheduling, 42);
         assert_eq!(manifest.controller["profile"]["kp"], 1.0);
         assert_eq!(manifest.estimator_config["variant"], "kal");
+        assert_eq!(manifest.vehicle["wheel_radius_m"], 0.3);
         assert!(
             manifest.command_line.ends_with("--spin-us 20"),
             "{}",
@@ -291,6 +323,26 @@ mod tests {
             lines.contains(&("scheduling.spin_us".into(), "20".into())),
             "{lines:?}"
         );
+    }
+
+    #[test]
+    fn an_estimator_command_is_kept_and_repeats_quoted() {
+        let spec = RunSpec::new("dws", VariantCode::Fixed);
+        let config = spec.run_config().unwrap();
+        let plain = Manifest::new(&spec, &config, Mode::Lockstep, &Scheduling::default(), 7);
+        assert!(!plain.to_metadata().contains_key("estimator_cmd"));
+        let cmd = "python3 -c 'import x' --gain 2";
+        let manifest = plain.with_estimator_cmd(cmd);
+        assert!(
+            manifest
+                .command_line
+                .ends_with(r#" --estimator-cmd 'python3 -c '\''import x'\'' --gain 2'"#),
+            "{}",
+            manifest.command_line
+        );
+        let back = Manifest::from_metadata(&manifest.to_metadata()).unwrap();
+        assert_eq!(back.estimator_cmd.as_deref(), Some(cmd));
+        assert_eq!(back, manifest);
     }
 
     #[test]

@@ -26,9 +26,15 @@ pub enum LaunchError {
     /// SIGINT or SIGTERM reached the launcher: the stack was stopped on request.
     #[error("interrupted: the stack was stopped")]
     Interrupted,
-    /// A service ended before the plant finished the run.
-    #[error("slipstream-{role} (pid {pid}) {how}; the stack was stopped")]
-    ServiceDied { role: Role, pid: u32, how: String },
+    /// A service ended before the plant finished the run. `process` names it: `slipstream-ROLE`,
+    /// or the estimator command that ran in its place.
+    #[error("{process} (pid {pid}) {how}; the stack was stopped")]
+    ServiceDied {
+        role: Role,
+        process: String,
+        pid: u32,
+        how: String,
+    },
 }
 
 /// How a run is launched.
@@ -45,6 +51,9 @@ pub struct LaunchOptions {
     pub live: Option<LiveOptions>,
     /// How the processes wait and where they run (passed to each, kept in the manifest).
     pub scheduling: Scheduling,
+    /// A program to run in place of `slipstream-estimator` (`sh -c 'exec CMD'`), told the run
+    /// through its environment (docs/python.md#the-estimator-process).
+    pub estimator_cmd: Option<String>,
 }
 
 /// The live view of a run (`slipstream run --live`).
@@ -109,6 +118,9 @@ pub struct StackSummary {
     /// The live view, if the run had one.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub live: Option<LiveSummary>,
+    /// The program that ran in place of `slipstream-estimator`, if one did.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub estimator_cmd: Option<String>,
 }
 
 const SERVICES: [Role; 3] = [Role::Plant, Role::Estimator, Role::Controller];
@@ -188,6 +200,9 @@ impl StackSummary {
     pub fn text(&self, config: &RunConfig, overrun: Overrun) -> String {
         let summary = self;
         let mut text = summary.run.text(config);
+        if let Some(cmd) = &summary.estimator_cmd {
+            text += &format!("estimates    from the estimator command `{cmd}`\n");
+        }
         let l = summary.loop_latency_us;
         text += &format!(
             "stack        {} mode, loop latency p50 {:.1} µs, p99 {:.1} µs, max {:.1} µs, {} deadline misses\n",
@@ -378,25 +393,33 @@ fn spawn_live(
     Ok((child, out))
 }
 
-/// Starts the plant, estimator and controller; on a failure, stops those already started.
+/// Starts the plant, estimator and controller (or the estimator command in the estimator's
+/// place); on a failure, stops those already started.
 fn spawn_services(
-    spec: &RunSpec,
-    (mode, overrun, scheduling): (Mode, Overrun, &Scheduling),
+    (spec, config): (&RunSpec, &RunConfig),
+    options: &LaunchOptions,
     namespace: &str,
     observers: usize,
     binaries: &[PathBuf],
     children: &mut Vec<(Role, Child)>,
 ) -> Result<()> {
     for (role, binary) in SERVICES.into_iter().zip(binaries) {
-        let spawned = child_process(binary)
-            .args(spec.to_args())
-            .args(["--namespace", namespace, "--mode", mode.name()])
-            .args(["--overrun", overrun.name()])
-            .args(["--observers", &observers.to_string()])
-            .args(scheduling.to_args())
-            .stdin(Stdio::null())
-            .spawn()
-            .with_context(|| format!("cannot start {}", binary.display()));
+        let spawned = match (&options.estimator_cmd, role) {
+            (Some(cmd), Role::Estimator) => {
+                estimator_command(cmd, config, (namespace, options.mode))
+                    .spawn()
+                    .with_context(|| format!("cannot start the estimator command `{cmd}`"))
+            }
+            _ => child_process(binary)
+                .args(spec.to_args())
+                .args(["--namespace", namespace, "--mode", options.mode.name()])
+                .args(["--overrun", options.overrun.name()])
+                .args(["--observers", &observers.to_string()])
+                .args(options.scheduling.to_args())
+                .stdin(Stdio::null())
+                .spawn()
+                .with_context(|| format!("cannot start {}", binary.display())),
+        };
         match spawned {
             Ok(child) => children.push((role, child)),
             Err(e) => {
@@ -408,6 +431,46 @@ fn spawn_services(
     Ok(())
 }
 
+/// What an estimator command is told of its run (docs/python.md#the-estimator-process).
+#[derive(Serialize)]
+struct ExternalRun<'a> {
+    scenario: &'a str,
+    seed: u64,
+    vehicle: &'a slipstream_vehicle::Vehicle,
+    /// The configuration of the variant `--estimator` names: the inverse model's settings, the
+    /// fixed set point, the RLS settings, for a program that wants to do as that variant does.
+    estimator_config: &'a slipstream_estimator::EstimatorConfig,
+    /// That variant's code, for each estimate's `variant` field.
+    variant_code: u32,
+}
+
+/// The estimator command as a child: `sh -c 'exec CMD'` (so its pid is the program's), the run
+/// in its environment, ended by SIGTERM when the launcher dies, as the services are.
+fn estimator_command(cmd: &str, config: &RunConfig, (namespace, mode): (&str, Mode)) -> Process {
+    let run = ExternalRun {
+        scenario: &config.scenario.name,
+        seed: config.seed(),
+        vehicle: &config.scenario.vehicle,
+        estimator_config: &config.estimator,
+        variant_code: config.estimator.variant.code(),
+    };
+    let mut process = Process::new("sh");
+    process
+        .args(["-c", &format!("exec {cmd}")])
+        .env("SLIPSTREAM_NAMESPACE", namespace)
+        .env("SLIPSTREAM_MODE", mode.name())
+        .env("SLIPSTREAM_LAUNCHER_PID", std::process::id().to_string())
+        .env(
+            "SLIPSTREAM_RUN",
+            serde_json::to_string(&run).unwrap_or_default(),
+        )
+        .stdin(Stdio::null())
+        // What it prints goes to the launcher's stderr: its stdout is the run's summary.
+        .stdout(std::io::stderr());
+    ipc::process::end_with_this_process(&mut process);
+    process
+}
+
 /// Watches the children until the plant finishes the run, one of them dies, or the launcher
 /// is asked to stop. The live bridge is the exception: the run goes on without its live view,
 /// and `live_died` says how it ended.
@@ -415,6 +478,7 @@ fn supervise(
     supervisor: &Stack,
     children: &mut Vec<(Role, Child)>,
     live_died: &mut Option<String>,
+    estimator_cmd: Option<&str>,
 ) -> Result<(), LaunchError> {
     loop {
         std::thread::sleep(WATCH);
@@ -436,10 +500,19 @@ fn supervise(
                     ));
                     break;
                 }
+                let external = estimator_cmd.filter(|_| *role == Role::Estimator);
+                let mut how = describe(status);
+                if external.is_some() && status.code() == Some(127) {
+                    how += " (no such program)"; // the shell's code for a command not found
+                }
                 return Err(LaunchError::ServiceDied {
                     role: *role,
+                    process: external.map_or_else(
+                        || format!("slipstream-{role}"),
+                        |cmd| format!("the estimator command `{cmd}`"),
+                    ),
                     pid: child.id(),
-                    how: describe(status),
+                    how,
                 });
             }
         }
@@ -522,6 +595,7 @@ fn summarise(
         published,
         recorded,
         live: None,
+        estimator_cmd: None,
     })
 }
 
@@ -553,6 +627,13 @@ pub fn launch(spec: &RunSpec, mut options: LaunchOptions) -> Result<StackSummary
     let config = spec.run_config()?;
     // Surface a broken configuration here rather than as a dying service.
     config.estimator.build(config.scenario.vehicle)?;
+    if let Some(cmd) = options
+        .estimator_cmd
+        .as_ref()
+        .filter(|c| c.trim().is_empty())
+    {
+        bail!("--estimator-cmd is empty (`{cmd}`): give the program to run as the estimator, say `python3 python/examples/fixed.py`");
+    }
     let binaries = Binaries::find(&options)?;
     ipc::cleanup_dead_nodes();
 
@@ -577,8 +658,8 @@ pub fn launch(spec: &RunSpec, mut options: LaunchOptions) -> Result<StackSummary
     // watches, so the plant does not wait for it).
     let observers = 1 + usize::from(options.record.is_some());
     spawn_services(
-        spec,
-        (options.mode, options.overrun, &options.scheduling),
+        (spec, &config),
+        &options,
         &namespace,
         observers,
         &binaries.services,
@@ -586,7 +667,12 @@ pub fn launch(spec: &RunSpec, mut options: LaunchOptions) -> Result<StackSummary
     )?;
 
     let mut live_died = None;
-    let outcome = supervise(&supervisor, &mut children, &mut live_died);
+    let outcome = supervise(
+        &supervisor,
+        &mut children,
+        &mut live_died,
+        options.estimator_cmd.as_deref(),
+    );
     // A dead service's shared memory goes while the others still hold their ends of it.
     let mut cleaned = if outcome.is_err() {
         ipc::cleanup_dead_nodes().removed
@@ -596,14 +682,7 @@ pub fn launch(spec: &RunSpec, mut options: LaunchOptions) -> Result<StackSummary
     let (recorded, live_report, observed) = finish_all(children, live_out, &done, observer)?;
     cleaned += remove_dead_nodes();
     if let Err(e) = outcome {
-        let e = anyhow::Error::from(e);
-        return Err(if cleaned > 0 {
-            e.context(format!(
-                "removed the shared memory of {cleaned} dead node(s)"
-            ))
-        } else {
-            e
-        });
+        return Err(failure(e, cleaned, options.estimator_cmd.as_deref()));
     }
     let mut summary = summarise(
         &config,
@@ -613,18 +692,53 @@ pub fn launch(spec: &RunSpec, mut options: LaunchOptions) -> Result<StackSummary
         recorded.transpose()?,
     )?;
     if let Some(live) = &options.live {
-        let report = match live_report {
-            Some(Ok(report)) => Some(report),
-            Some(Err(e)) => {
-                eprintln!("WARNING: the live view did not end cleanly: {e:#}");
-                live_died.get_or_insert_with(|| format!("{e:#}"));
-                None
-            }
-            None => None,
-        };
-        summary.live = Some(live_summary(live, report, live_died));
+        summary.live = Some(ended_live(live, live_report, live_died));
     }
+    summary.estimator_cmd = options.estimator_cmd;
     Ok(summary)
+}
+
+/// The live view's summary from how the bridge ended: its report, or a warning and why not.
+fn ended_live(
+    live: &LiveOptions,
+    report: Option<Result<LiveReport>>,
+    mut died: Option<String>,
+) -> LiveSummary {
+    let report = match report {
+        Some(Ok(report)) => Some(report),
+        Some(Err(e)) => {
+            eprintln!("WARNING: the live view did not end cleanly: {e:#}");
+            died.get_or_insert_with(|| format!("{e:#}"));
+            None
+        }
+        None => None,
+    };
+    live_summary(live, report, died)
+}
+
+/// The error of a run that did not end well, with what the launcher knows beside it: the
+/// estimator command whose estimates the plant was waiting for, the shared memory it removed.
+fn failure(e: LaunchError, cleaned: u64, estimator_cmd: Option<&str>) -> anyhow::Error {
+    let plant_died = matches!(
+        &e,
+        LaunchError::ServiceDied {
+            role: Role::Plant,
+            ..
+        }
+    );
+    let mut e = anyhow::Error::from(e);
+    if let (true, Some(cmd)) = (plant_died, estimator_cmd) {
+        // The plant's own message (on stderr) says whether the chain stopped answering.
+        e = e.context(format!(
+            "the estimates came from the estimator command `{cmd}`"
+        ));
+    }
+    if cleaned > 0 {
+        e = e.context(format!(
+            "removed the shared memory of {cleaned} dead node(s)"
+        ));
+    }
+    e
 }
 
 /// The binaries a run starts, found before anything starts.
@@ -681,13 +795,16 @@ fn start_observing_processes(
     children: &mut Vec<(Role, Child)>,
 ) -> Result<Option<std::io::BufReader<std::process::ChildStdout>>> {
     if let (Some(out), Some(binary)) = (&options.record, &binaries.recorder) {
-        let manifest = Manifest::new(
+        let mut manifest = Manifest::new(
             spec,
             config,
             options.mode,
             &options.scheduling,
             start_epoch_ns,
         );
+        if let Some(cmd) = &options.estimator_cmd {
+            manifest = manifest.with_estimator_cmd(cmd);
+        }
         children.push((
             Role::Recorder,
             spawn_recorder(binary, out, namespace, &manifest)?,

@@ -64,6 +64,9 @@ fn spin(args: &ServiceArgs) -> Duration {
 const IDLE: Duration = Duration::from_millis(50);
 /// Peers must have connected within this.
 const STARTUP: Duration = Duration::from_secs(20);
+/// In lockstep, a chain that has not answered tick k in this long is stuck (an estimator
+/// command that hangs, say): the plant ends the run with an error instead of waiting forever.
+const LOCKSTEP_STALL: Duration = Duration::from_secs(10);
 /// In realtime mode, command k must arrive this long after tick k started.
 const DEADLINE: Duration = Duration::from_micros(900);
 /// In realtime mode, the controller waits this long for estimate k before using what it has.
@@ -216,6 +219,7 @@ impl PlantPorts {
         (mode, spin): (Mode, Duration),
         deadline: Instant,
     ) -> Result<Option<Command>> {
+        let waiting_since = Instant::now();
         loop {
             while let Some(sample) = self.commands.receive().context("receiving commands")? {
                 if sample.tick == k {
@@ -233,6 +237,9 @@ impl PlantPorts {
                 if !wake_me.wait_for(spin, IDLE, command_waiting)? && stack.termination_requested()
                 {
                     return Err(Terminated.into());
+                }
+                if waiting_since.elapsed() > LOCKSTEP_STALL {
+                    bail!("no command for tick {k} within {LOCKSTEP_STALL:?}: the estimator or the controller stopped answering");
                 }
             }
         }
