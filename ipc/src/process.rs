@@ -69,15 +69,20 @@ pub fn die_with_parent(launcher_pid: Option<i32>) {
     }
 }
 
-/// Makes the process `command` starts get SIGTERM when this one dies: [`die_with_parent`] for a
-/// program that cannot call it itself (an estimator command).
-pub fn end_with_this_process(command: &mut std::process::Command) {
+/// Makes the process `command` starts get SIGTERM when this one dies ([`die_with_parent`] for a
+/// program that cannot call it itself: an estimator command), and run on the cores of `pin`.
+pub fn end_with_this_process(command: &mut std::process::Command, pin: Option<nix::sched::CpuSet>) {
     use std::os::unix::process::CommandExt;
-    // SAFETY: prctl(2) is async-signal-safe, and the closure touches nothing else between fork
-    // and exec; the setting survives the exec.
+    // SAFETY: prctl(2) and sched_setaffinity(2) are async-signal-safe, and the closure touches
+    // nothing else between fork and exec (the set was computed before the fork); both settings
+    // survive the exec.
     unsafe {
-        command.pre_exec(|| {
-            nix::sys::prctl::set_pdeathsig(Signal::SIGTERM).map_err(std::io::Error::from)
+        command.pre_exec(move || {
+            nix::sys::prctl::set_pdeathsig(Signal::SIGTERM).map_err(std::io::Error::from)?;
+            if let Some(set) = &pin {
+                let _ = nix::sched::sched_setaffinity(Pid::from_raw(0), set);
+            }
+            Ok(())
         });
     }
 }
@@ -140,20 +145,29 @@ pub enum Placement {
 /// run's `--affinity`), else as `placement` says. With fewer than two cores to choose from, the
 /// default placement leaves the thread where it is.
 pub fn place(placement: Placement, cores: Option<&[usize]>) {
-    if let Some(cores) = cores {
-        pin(cores);
-        return;
+    if let Some(set) = placement_set(placement, cores) {
+        let _ = nix::sched::sched_setaffinity(Pid::from_raw(0), &set);
     }
-    let Ok(allowed) = nix::sched::sched_getaffinity(Pid::from_raw(0)) else {
-        return;
-    };
+}
+
+/// The cores [`place`] pins to, as a set (`None`: leave the thread where it is). Computed before a
+/// fork, it lets a child be placed between fork and exec without allocating.
+pub fn placement_set(placement: Placement, cores: Option<&[usize]>) -> Option<nix::sched::CpuSet> {
+    let mut set = nix::sched::CpuSet::new();
+    if let Some(cores) = cores {
+        let mut any = false;
+        for &core in cores {
+            any |= set.set(core).is_ok();
+        }
+        return any.then_some(set);
+    }
+    let allowed = nix::sched::sched_getaffinity(Pid::from_raw(0)).ok()?;
     let cores: Vec<usize> = (0..nix::sched::CpuSet::count())
         .filter(|&c| allowed.is_set(c).unwrap_or(false))
         .collect();
-    let Some((&last, others)) = cores.split_last().filter(|(_, others)| !others.is_empty()) else {
-        return;
-    };
-    let mut set = nix::sched::CpuSet::new();
+    let (&last, others) = cores
+        .split_last()
+        .filter(|(_, others)| !others.is_empty())?;
     match placement {
         Placement::Loop => {
             let _ = set.set(last);
@@ -164,7 +178,7 @@ pub fn place(placement: Placement, cores: Option<&[usize]>) {
             }
         }
     }
-    let _ = nix::sched::sched_setaffinity(Pid::from_raw(0), &set);
+    Some(set)
 }
 
 /// Pins the calling thread to `cores` (those the machine has; none valid leaves it as it is).

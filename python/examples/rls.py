@@ -1,11 +1,12 @@
-"""`rls` in numpy: recursive least squares on μ ≈ H(λ) θ, λ̂* the peak of the fitted curve.
+"""`rls` in Python: recursive least squares on μ ≈ H(λ) θ, λ̂* the peak of the fitted curve.
 
     slipstream run --scenario dws --estimator rls --estimator-cmd 'python3 python/examples/rls.py'
 
-The stack's `rls` (docs/estimators.md#rls) written again with numpy, on the package's inverse
-model, in the same order of operations: every sum runs from the first term to the last as the
-Rust one does (numpy's cumsum, not its BLAS dot), so the estimates agree with `slipstream sim
---estimator rls` to rounding. The settings come from the run (`--estimator rls` labels it).
+The stack's `rls` (docs/estimators.md#rls) written again on the package's inverse model, in
+the same order of operations: every sum runs from the first term to the last as the Rust one
+does (not numpy's BLAS dot), so the estimates agree with `slipstream sim --estimator rls` to
+rounding. numpy scans the peak's grid; the 5 × 5 update is plain floats, which for arrays this
+small is several times faster. The settings come from the run (`--estimator rls` labels it).
 """
 
 import math
@@ -23,20 +24,20 @@ GRID = 100
 
 
 def regressor(slip):
-    return np.array([1.0, slip, *(math.exp(-r * slip) for r in RATES)])
+    return [1.0, slip, *(math.exp(-r * slip) for r in RATES)]
 
 
 def dot(a, b):
-    """a · b summed first to last (numpy's dot sums in another order)."""
-    return float(np.cumsum(a * b)[-1])
+    """a · b summed first to last, as the Rust one (numpy's dot sums in another order)."""
+    total = 0.0
+    for x, y in zip(a, b):
+        total += x * y
+    return total
 
 
 def mat_vec(m, v):
-    """m v as a sum of columns, first to last."""
-    out = m[:, 0] * v[0]
-    for j in range(1, len(v)):
-        out = m[:, j] * v[j] + out
-    return out
+    """m v, each row summed first to last (m a list of rows)."""
+    return [dot(row, v) for row in m]
 
 
 def derivatives(theta, slip):
@@ -55,11 +56,12 @@ class PeakFinder:
         self.grid = np.array([regressor(i / GRID) for i in range(GRID + 1)])
 
     def peak(self, theta):
+        # Each grid point's H(λ)·θ summed first to last, for all points at once.
         values = self.grid[:, 0] * theta[0]
         for j in range(1, 5):
             values = values + self.grid[:, j] * theta[j]
         best = int(np.argmax(values))
-        best_value = values[best]
+        best_value = float(values[best])
         step = 1.0 / GRID
         lo, hi = max(best - 1, 0) * step, min(best + 1, GRID) * step
         x = best * step
@@ -86,8 +88,8 @@ class Rls(Estimator):
         self.p0 = config["initial_covariance"]
         self.max_trace = config["max_covariance_trace"]
         self.sigma_scale = config["sigma_scale"]
-        self.theta = np.array(config["initial_parameters"], dtype=float)
-        self.covariance = np.eye(5) * self.p0
+        self.theta = [float(x) for x in config["initial_parameters"]]
+        self.covariance = [[self.p0 if i == j else 0.0 for j in range(5)] for i in range(5)]
         self.residual_variance = 0.0
         self.peaks = PeakFinder()
         self.optimal_slip = self.peaks.peak(self.theta)
@@ -97,21 +99,26 @@ class Rls(Estimator):
         self.output = LowPass(tau) if tau is not None else None
 
     def update(self, slip, friction):
+        # 5 × 5 algebra in plain floats: for arrays this small numpy's per-call cost dominates.
         f = self.forgetting
         h = regressor(slip)
         ph = mat_vec(self.covariance, h)
-        gain = ph / (f + dot(h, ph))
+        denominator = f + dot(h, ph)
+        gain = [x / denominator for x in ph]
         innovation = friction - dot(h, self.theta)
         self.residual_variance = f * self.residual_variance + (1.0 - f) * innovation * innovation
-        theta = self.theta + gain * innovation
-        covariance = (self.covariance - np.outer(gain, ph)) / f
-        if np.isfinite(theta).all() and np.isfinite(covariance).all():
+        theta = [t + g * innovation for t, g in zip(self.theta, gain)]
+        covariance = [[(p - g * q) / f for p, q in zip(row, ph)] for row, g in zip(self.covariance, gain)]
+        if all(map(math.isfinite, theta)) and all(math.isfinite(x) for row in covariance for x in row):
             self.theta = theta
-            covariance = (covariance + covariance.T) * 0.5
+            covariance = [[(covariance[i][j] + covariance[j][i]) * 0.5 for j in range(5)] for i in range(5)]
             if self.max_trace is not None:
-                trace = float(np.cumsum(np.diag(covariance))[-1])
+                trace = 0.0
+                for i in range(5):
+                    trace += covariance[i][i]
                 if trace > self.max_trace:
-                    covariance = covariance * (self.max_trace / trace)
+                    scale = self.max_trace / trace
+                    covariance = [[x * scale for x in row] for row in covariance]
             self.covariance = covariance
 
     def peak_sigma(self):
@@ -119,8 +126,8 @@ class Rls(Estimator):
         _, d2 = derivatives(self.theta, x)
         if not d2 < 0.0 or x <= 0.0 or x >= 1.0:
             return math.nan
-        dfdtheta = np.array([0.0, 1.0, *(-r * math.exp(-r * x) for r in RATES)])
-        g = dfdtheta / -d2
+        dfdtheta = [0.0, 1.0, *(-r * math.exp(-r * x) for r in RATES)]
+        g = [v / -d2 for v in dfdtheta]
         variance = self.residual_variance * dot(g, mat_vec(self.covariance, g))
         # As Rust's f64::max and min, which pass over a NaN.
         sigma = self.sigma_scale * math.sqrt(variance if variance > 0.0 else 0.0)

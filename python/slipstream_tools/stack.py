@@ -37,6 +37,12 @@ MAX_PLAUSIBLE_OPTIMAL_SLIP = 0.6
 
 # How long one wait for a wake-up blocks before the loop looks for a termination request.
 IDLE_S = 0.05
+# How long the estimator spins on its queue before it blocks. In lockstep the next measurement
+# comes within microseconds, as for `slipstream-estimator`. In realtime it spins through the
+# tick: it runs on the loop's core at ordinary priority, so the plant and the controller
+# (SCHED_FIFO) preempt it the moment they wake, and a Python process woken from sleep would
+# start each tick with cold caches (its estimate then takes 2-3 times as long).
+SPIN_S = {"lockstep": 100e-6, "realtime": 2e-3, "replay": 0.0}
 
 
 def _iox2():
@@ -228,6 +234,7 @@ def serve(make: Callable[[Run], Estimator], environ: dict[str, str] | None = Non
     estimates = node.publisher(samples.Estimate)
     wake_controller = node.notifier("controller")
     idle = iox2.Duration.from_secs_f64(IDLE_S)
+    spin_s = SPIN_S[run.mode]
     loops = 0
     while True:
         while (m := receive(measurements, samples.Measurement)) is not None:
@@ -239,8 +246,13 @@ def serve(make: Callable[[Run], Estimator], environ: dict[str, str] | None = Non
             estimate.compute_ns = time.perf_counter_ns() - started
             estimates.send_copy(estimate)
             wake_controller.notify()
+        # Spin on the queue first (a look at shared memory), then block on the wake-up.
+        until = time.perf_counter() + spin_s
+        while not measurements.has_samples() and time.perf_counter() < until:
+            pass
         try:
-            woke = len(listener.timed_wait(idle)) > 0
+            woke = measurements.has_samples() or len(listener.timed_wait(idle)) > 0
+            listener.try_wait()  # the wake-ups that came with what is waiting
         except iox2.ListenerWaitError:
             woke = False  # a signal: look at the flag below
         loops += 1

@@ -405,11 +405,9 @@ fn spawn_services(
 ) -> Result<()> {
     for (role, binary) in SERVICES.into_iter().zip(binaries) {
         let spawned = match (&options.estimator_cmd, role) {
-            (Some(cmd), Role::Estimator) => {
-                estimator_command(cmd, config, (namespace, options.mode))
-                    .spawn()
-                    .with_context(|| format!("cannot start the estimator command `{cmd}`"))
-            }
+            (Some(cmd), Role::Estimator) => estimator_command(cmd, config, options, namespace)
+                .spawn()
+                .with_context(|| format!("cannot start the estimator command `{cmd}`")),
             _ => child_process(binary)
                 .args(spec.to_args())
                 .args(["--namespace", namespace, "--mode", options.mode.name()])
@@ -445,8 +443,17 @@ struct ExternalRun<'a> {
 }
 
 /// The estimator command as a child: `sh -c 'exec CMD'` (so its pid is the program's), the run
-/// in its environment, ended by SIGTERM when the launcher dies, as the services are.
-fn estimator_command(cmd: &str, config: &RunConfig, (namespace, mode): (&str, Mode)) -> Process {
+/// in its environment, ended by SIGTERM when the launcher dies, as the services are. In realtime
+/// it runs on the loop's core, as `slipstream-estimator` does, but at ordinary priority: the plant
+/// and the controller (SCHED_FIFO there) preempt it the moment they wake, so an estimator that
+/// spins or hangs costs deadline misses, never the plant's clock.
+fn estimator_command(
+    cmd: &str,
+    config: &RunConfig,
+    options: &LaunchOptions,
+    namespace: &str,
+) -> Process {
+    let mode = options.mode;
     let run = ExternalRun {
         scenario: &config.scenario.name,
         seed: config.seed(),
@@ -467,7 +474,15 @@ fn estimator_command(cmd: &str, config: &RunConfig, (namespace, mode): (&str, Mo
         .stdin(Stdio::null())
         // What it prints goes to the launcher's stderr: its stdout is the run's summary.
         .stdout(std::io::stderr());
-    ipc::process::end_with_this_process(&mut process);
+    let pin = (mode == Mode::Realtime)
+        .then(|| {
+            ipc::process::placement_set(
+                ipc::process::Placement::Loop,
+                options.scheduling.cores(Role::Estimator),
+            )
+        })
+        .flatten();
+    ipc::process::end_with_this_process(&mut process, pin);
     process
 }
 
