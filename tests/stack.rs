@@ -203,6 +203,40 @@ fn killing_a_service_stops_the_stack_and_the_next_run_is_clean() {
 }
 
 #[test]
+fn a_killed_launcher_takes_its_services_and_the_recorder_still_finishes_its_file() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let stack = Launched::start(
+        &scratch(""),
+        &[
+            "--scenario",
+            "s",
+            "--estimator",
+            "rls",
+            "--out",
+            "orphaned.mcap",
+        ],
+        "orphaned.csv",
+    );
+    stack.wait_for_ticks(1200);
+    common::signal(stack.launcher_pid(), "-KILL");
+    // Its stderr stays open until the last child that shares it has gone.
+    let (out, _) = stack.wait(Duration::from_secs(30));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    // Nobody panics: the recorder's counts were for the launcher, whose pipe is gone.
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    assert!(service_processes().is_empty(), "{:?}", service_processes());
+    let inspect = slipstream()
+        .args(["inspect", "orphaned.mcap"])
+        .output()
+        .unwrap();
+    assert!(
+        inspect.status.success(),
+        "{}",
+        String::from_utf8_lossy(&inspect.stderr)
+    );
+}
+
+#[test]
 fn sigint_shuts_everything_down_within_a_second() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let before = iceoryx_files();

@@ -108,13 +108,17 @@ fn run(args: &Args) -> Result<[u64; 6]> {
 }
 
 fn main() -> std::process::ExitCode {
+    use std::io::Write as _;
     let args = Args::parse();
     ipc::process::die_with_parent(args.launcher_pid);
     ipc::quiet();
     match run(&args) {
         Ok(counts) => {
             let counts: BTreeMap<&str, u64> = TOPICS.iter().copied().zip(counts).collect();
-            println!("{}", serde_json::to_string(&counts).unwrap_or_default());
+            // The counts are for the launcher; one that died (SIGKILL) has closed the pipe, and
+            // the finished recording is what matters: no panic on the lost reader.
+            let line = serde_json::to_string(&counts).unwrap_or_default();
+            let _ = writeln!(std::io::stdout(), "{line}");
             std::process::ExitCode::SUCCESS
         }
         Err(e) => {
