@@ -2,7 +2,8 @@
 
 - the `fixed` example, in lockstep, brakes exactly as `slipstream sim --estimator fixed`;
 - the numpy `rls` example gives every estimate of `dws` within 1e-9 of the stack's own `rls`,
-  and brakes as it does;
+  and brakes as it does; the network example (the shipped mlp-cl file, numpy forward pass)
+  brakes as `mlp-cl` to 0.1 %;
 - the recording's manifest names the command; the package replays a recording through the
   Python `rls` with the RMSE that `slipstream replay` gives for `rls`;
 - one that raises, hangs, prints garbage or is killed: the run stops with an error naming it
@@ -122,6 +123,18 @@ if ours.returncode == 0 and theirs.returncode == 0:
     check("Python replay gives replay's RMSE row", abs(mine["rmse"] - row["rmse"]) <= 1e-9, (mine, row))
     check("over the same ticks", mine["ticks"] == row["ticks"], (mine["ticks"], row["ticks"]))
 
+
+# 3b. A PyTorch-style network (the shipped mlp-cl file, numpy forward pass): not the stack's
+# summation order, so close to mlp-cl rather than equal.
+sim = json.loads(run("sim", "--scenario", "dws", "--estimator", "mlp-cl", "--json").stdout)
+out = run("run", "--scenario", "dws", "--estimator", "mlp-cl", "--estimator-cmd", example("mlp.py"), "--no-record", "--json")
+check("the Python network runs in the stack", out.returncode == 0, out.stderr[-2000:])
+if out.returncode == 0:
+    mine = json.loads(out.stdout)
+    gap = abs(mine["stop_distance_m"] / sim["stop_distance_m"] - 1)
+    print(f"     numpy mlp-cl stops in {mine['stop_distance_m']:.4f} m, the stack's in {sim['stop_distance_m']:.4f} m")
+    check("it brakes as the stack's mlp-cl to 0.1 %", gap < 1e-3, gap)
+    check("with its RMSE to 1e-4", abs(mine["rmse"] - sim["rmse"]) < 1e-4, (mine["rmse"], sim["rmse"]))
 
 # 4. Broken estimators: a clear error naming the command, nothing lost, nothing left.
 def broken(name, code, expect, kill=None):
