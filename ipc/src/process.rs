@@ -153,14 +153,10 @@ pub fn place(placement: Placement, cores: Option<&[usize]>) {
 /// The cores [`place`] pins to, as a set (`None`: leave the thread where it is). Computed before a
 /// fork, it lets a child be placed between fork and exec without allocating.
 pub fn placement_set(placement: Placement, cores: Option<&[usize]>) -> Option<nix::sched::CpuSet> {
-    let mut set = nix::sched::CpuSet::new();
     if let Some(cores) = cores {
-        let mut any = false;
-        for &core in cores {
-            any |= set.set(core).is_ok();
-        }
-        return any.then_some(set);
+        return core_set(cores);
     }
+    let mut set = nix::sched::CpuSet::new();
     let allowed = nix::sched::sched_getaffinity(Pid::from_raw(0)).ok()?;
     let cores: Vec<usize> = (0..nix::sched::CpuSet::count())
         .filter(|&c| allowed.is_set(c).unwrap_or(false))
@@ -183,14 +179,19 @@ pub fn placement_set(placement: Placement, cores: Option<&[usize]>) -> Option<ni
 
 /// Pins the calling thread to `cores` (those the machine has; none valid leaves it as it is).
 pub fn pin(cores: &[usize]) {
+    if let Some(set) = core_set(cores) {
+        let _ = nix::sched::sched_setaffinity(Pid::from_raw(0), &set);
+    }
+}
+
+/// `cores` as a set, leaving out those the machine does not have; `None` if none is left.
+fn core_set(cores: &[usize]) -> Option<nix::sched::CpuSet> {
     let mut set = nix::sched::CpuSet::new();
     let mut any = false;
     for &core in cores {
         any |= set.set(core).is_ok();
     }
-    if any {
-        let _ = nix::sched::sched_setaffinity(Pid::from_raw(0), &set);
-    }
+    any.then_some(set)
 }
 
 /// A timerfd on CLOCK_MONOTONIC (the clock of `Instant`) that sleeps to an absolute time.

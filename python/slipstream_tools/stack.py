@@ -61,6 +61,10 @@ def service_name(namespace: str, topic: str) -> str:
     return f"slipstream/{namespace}{topic}"
 
 
+class NotInARun(RuntimeError):
+    """The environment an estimator command gets from the launcher is missing or broken."""
+
+
 @dataclass
 class Run:
     """What the launcher tells an estimator command about its run (its environment)."""
@@ -84,14 +88,14 @@ class Run:
         needed = ("SLIPSTREAM_NAMESPACE", "SLIPSTREAM_MODE", "SLIPSTREAM_RUN")
         missing = [k for k in needed if not env.get(k)]
         if missing:
-            raise RuntimeError(
+            raise NotInARun(
                 f"{', '.join(missing)} not set: an estimator process is started by "
                 "`slipstream run --estimator-cmd CMD`, which sets them"
             )
         try:
             run = json.loads(env["SLIPSTREAM_RUN"])
         except json.JSONDecodeError as e:
-            raise RuntimeError(f"SLIPSTREAM_RUN is not the launcher's JSON: {e}") from e
+            raise NotInARun(f"SLIPSTREAM_RUN is not the launcher's JSON: {e}") from e
         pid = env.get("SLIPSTREAM_LAUNCHER_PID")
         return cls(
             namespace=env["SLIPSTREAM_NAMESPACE"],
@@ -311,7 +315,5 @@ def main_of(make: Callable[[Run], Estimator]) -> None:
     """`serve(make)` as a script's main, with a one-line error for a process started by hand."""
     try:
         serve(make)
-    except RuntimeError as e:
-        if "SLIPSTREAM_" in str(e):
-            sys.exit(f"{sys.argv[0]}: {e}")
-        raise
+    except NotInARun as e:
+        sys.exit(f"{sys.argv[0]}: {e}")
