@@ -26,11 +26,11 @@ fn sim(scenario: &str, variant: VariantCode, anti_lock: bool) -> RunSummary {
 fn with_the_guard_no_lock_outlasts_the_oracle_and_without_it_the_locks_come_back() {
     for scenario in ["dws", "sds", "dsd", "wds"] {
         let oracle = sim(scenario, VariantCode::Oracle, true);
-        for variant in [VariantCode::Gt, VariantCode::RlsCd] {
+        for variant in [VariantCode::Gt, VariantCode::RlsCd, VariantCode::Fuse] {
             let guarded = sim(scenario, variant, true);
-            // rls-cd on dws is the one miss: its set point lags the change from wet to snow
-            // and the wheel locks for 22 ms where the oracle's does not (BENCHMARKS.md).
-            let bound = if (scenario, variant) == ("dws", VariantCode::RlsCd) {
+            // dws is the one miss of rls-cd and fuse: their set point lags the change from wet
+            // to snow and the wheel locks for 22 ms where the oracle's does not (BENCHMARKS.md).
+            let bound = if scenario == "dws" && variant != VariantCode::Gt {
                 25
             } else {
                 oracle.locked_ticks + DETECTION_TICKS
@@ -59,6 +59,7 @@ fn with_the_guard_no_lock_outlasts_the_oracle_and_without_it_the_locks_come_back
         ("dsd", VariantCode::Gt),
         ("dsd", VariantCode::Oracle),
         ("dsd", VariantCode::RlsCd),
+        ("dsd", VariantCode::Fuse),
     ] {
         let locked = sim(scenario, variant, true).locked_ticks;
         assert_eq!(locked, 0, "{scenario}/{variant}");

@@ -238,3 +238,37 @@ fn learned_warm_up_offers_no_estimate_and_the_controller_holds_its_fallback() {
         assert_eq!(after.command.set_point, after.estimate.optimal_slip);
     }
 }
+
+/// `fuse` follows `rls-cd` where its fit is sure (a clean uniform runway) and leans on
+/// `mlp-cl` where noise makes it unsure (docs/estimators.md#fuse).
+#[test]
+fn fuse_follows_a_sure_fit_and_holds_up_under_heavy_noise() {
+    let distance = |scenario: &str, variant, noise_scale: f64, seed| {
+        let mut config = config(scenario, variant);
+        let noise = &mut config.scenario.noise;
+        noise.speed_sigma_mps *= noise_scale;
+        noise.wheel_speed_sigma_radps *= noise_scale;
+        config.seed = Some(seed);
+        let summary = run(&config).unwrap();
+        assert!(summary.stopped, "{scenario}/{variant}: {summary:?}");
+        summary.stop_distance_m
+    };
+    let (fused, fit) = (
+        distance("d", VariantCode::Fuse, 1.0, 1),
+        distance("d", VariantCode::RlsCd, 1.0, 1),
+    );
+    assert!(
+        (fused / fit - 1.0).abs() < 1e-3,
+        "d: fuse {fused} m, rls-cd {fit} m"
+    );
+    // swd at 10× the default noise: rls-cd stops 8 % longer than gt, fuse 2 %.
+    let gt = distance("swd", VariantCode::Gt, 10.0, 1);
+    let (fused, fit) = (
+        distance("swd", VariantCode::Fuse, 10.0, 1),
+        distance("swd", VariantCode::RlsCd, 10.0, 1),
+    );
+    assert!(
+        fused < fit - 0.03 * gt && fused < 1.03 * gt,
+        "swd ×10: fuse {fused} m, rls-cd {fit} m, gt {gt} m"
+    );
+}

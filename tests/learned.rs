@@ -168,7 +168,12 @@ fn kalman_smooths_the_mc_dropout_estimate() {
 
 #[test]
 fn learned_variants_run_closed_loop_deterministically() {
-    for variant in [VariantCode::MlpS, VariantCode::MlpD, VariantCode::Kal] {
+    for variant in [
+        VariantCode::MlpS,
+        VariantCode::MlpD,
+        VariantCode::Kal,
+        VariantCode::Fuse,
+    ] {
         let config = RunConfig::new(
             builtin("wdw").unwrap(),
             EstimatorConfig::for_variant(variant),

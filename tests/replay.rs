@@ -43,6 +43,10 @@ fn replaying_the_recorded_variant_reproduces_its_estimates_and_rmse() {
             "ds-rls.mcap",
             vec!["--scenario", "ds", "--estimator", "rls"],
         ),
+        (
+            "dws-fuse.mcap",
+            vec!["--scenario", "dws", "--estimator", "fuse"],
+        ),
     ] {
         let live = record(&cwd, file, &args);
         let estimator = live["estimator"].as_str().unwrap().to_owned();

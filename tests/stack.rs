@@ -41,6 +41,7 @@ fn lockstep_run_equals_sim_bit_for_bit() {
         ("wdw", "rls"),
         ("dws", "kal"),
         ("sws", "kal"),
+        ("sds", "fuse"),
     ] {
         let (run_trace, sim_trace) = (
             temp(&format!("run-{scenario}-{estimator}.csv")),

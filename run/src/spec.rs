@@ -8,10 +8,10 @@ use slipstream_schemas::{LoopMode, VariantCode};
 use slipstream_sim::RunConfig;
 use std::sync::LazyLock;
 
-/// The estimator `sim` and `run` use when none is named: the recommended one, `rls-cd`, which
-/// stops closest to `gt` on the suite and on the generalisation sweep (README, "Choosing an
-/// estimator").
-pub const DEFAULT_ESTIMATOR: VariantCode = VariantCode::RlsCd;
+/// The estimator `sim` and `run` use when none is named: the recommended one, `fuse`, which
+/// locks the wheel least and stops closest to `gt` on the generalisation and noise sweeps
+/// (README, "Choosing an estimator").
+pub const DEFAULT_ESTIMATOR: VariantCode = VariantCode::Fuse;
 
 /// How the plant paces ticks (docs/timing.md#realtime).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]

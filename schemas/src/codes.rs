@@ -134,6 +134,8 @@ code_enum! {
         /// `gt` that also asks for a release at the exact tick the runway loses grip: the
         /// shortest lock the actuator allows, the anti-lock guard's judge.
         Oracle = 9, "oracle",
+        /// `rls-cd` and `mlp-cl` fed the same pairs, their answers weighed by their variances.
+        Fuse = 10, "fuse",
     }
 }
 

@@ -2,8 +2,8 @@
 
 use crate::learned::{self, Learned, LearnedConfig, ModelError, NetworkKind};
 use crate::variants::{
-    ChangeDetection, FixedSetPoint, GroundTruth, NoiseAdaptation, OptimalSlipEstimator, Rls,
-    RlsConfig,
+    ChangeDetection, FixedSetPoint, FuseConfig, Fused, GroundTruth, NoiseAdaptation,
+    OptimalSlipEstimator, Rls, RlsConfig,
 };
 use crate::{Estimator, InverseModelConfig};
 use slipstream_schemas::VariantCode;
@@ -19,6 +19,8 @@ pub struct EstimatorConfig {
     pub rls: RlsConfig,
     /// Settings of `mlp-s`, `mlp-d` and `kal`.
     pub learned: LearnedConfig,
+    /// Settings of `fuse` (its parts take `rls` and `learned`).
+    pub fuse: FuseConfig,
     /// Time constant of the output low-pass 1 / (τ s + 1); `None` leaves the output unfiltered.
     pub output_filter_tau_s: Option<f64>,
 }
@@ -27,12 +29,14 @@ pub struct EstimatorConfig {
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum BuildError {
     /// A network was asked of a variant that has none.
-    #[error("estimator variant `{0}` has no network to load; the learned variants are mlp-s, mlp-d, kal and mlp-cl")]
+    #[error("estimator variant `{0}` has no network to load; the learned variants are mlp-s, mlp-d, kal, mlp-cl and fuse")]
     NoNetwork(VariantCode),
     #[error("fixed set point {0} must be a slip in (0, 1)")]
     FixedSlip(f64),
     #[error("output filter time constant {0} s must be finite and positive")]
     FilterTau(f64),
+    #[error("fuse: {0}")]
+    Fuse(String),
     #[error(transparent)]
     Model(#[from] ModelError),
 }
@@ -55,19 +59,21 @@ impl EstimatorConfig {
                 | VariantCode::MlpS
                 | VariantCode::MlpD
                 | VariantCode::MlpCl
+                | VariantCode::Fuse
         );
+        let detects = matches!(variant, VariantCode::RlsCd | VariantCode::Fuse);
         let rls = RlsConfig {
-            change_detection: (variant == VariantCode::RlsCd).then_some(ChangeDetection::DEFAULT),
-            noise_adaptation: (variant == VariantCode::RlsCd).then_some(NoiseAdaptation::DEFAULT),
+            change_detection: detects.then_some(ChangeDetection::DEFAULT),
+            noise_adaptation: detects.then_some(NoiseAdaptation::DEFAULT),
             ..RlsConfig::default()
         };
         let mut learned = LearnedConfig::default();
         learned.constant_sigma = match variant {
             VariantCode::MlpS => Some(LearnedConfig::MLP_S_SIGMA),
-            VariantCode::MlpCl => Some(LearnedConfig::MLP_CL_SIGMA),
+            VariantCode::MlpCl | VariantCode::Fuse => Some(LearnedConfig::MLP_CL_SIGMA),
             _ => None,
         };
-        if variant == VariantCode::MlpCl {
+        if matches!(variant, VariantCode::MlpCl | VariantCode::Fuse) {
             learned.warm_up_ticks = 0;
         }
         Self {
@@ -76,6 +82,7 @@ impl EstimatorConfig {
             fixed_slip: Self::DEFAULT_FIXED_SLIP,
             rls,
             learned,
+            fuse: FuseConfig::DEFAULT,
             output_filter_tau_s: filtered.then_some(Self::OUTPUT_FILTER_TAU_S),
         }
     }
@@ -100,14 +107,33 @@ impl EstimatorConfig {
         if self.variant == VariantCode::Fixed && !(self.fixed_slip > 0.0 && self.fixed_slip < 1.0) {
             return Err(BuildError::FixedSlip(self.fixed_slip));
         }
+        if self.variant == VariantCode::Fuse {
+            if let Some(problem) = self.fuse.probe.problem() {
+                return Err(BuildError::Fuse(problem));
+            }
+            if let Some(s) = self
+                .fuse
+                .second_sigma
+                .filter(|s| !(s.is_finite() && *s > 0.0))
+            {
+                return Err(BuildError::Fuse(format!(
+                    "the network's σ {s} must be finite and positive"
+                )));
+            }
+        }
         Ok(())
     }
 
-    /// The learned variant of this configuration (`mlp-s`, `mlp-d` or `kal`) with its model.
+    /// The learned variant of this configuration (`mlp-s`, `mlp-d`, `kal` or `mlp-cl`; the
+    /// `mlp-cl` part of `fuse`) with its model.
     pub(crate) fn learned(&self) -> Result<Learned, BuildError> {
         let kind = NetworkKind::of(self.variant).ok_or(BuildError::NoNetwork(self.variant))?;
         let net = learned::load(kind, &self.learned.models)?;
-        Ok(Learned::new(self.variant, net, self.learned.clone())?)
+        let variant = match self.variant {
+            VariantCode::Fuse => VariantCode::MlpCl,
+            other => other,
+        };
+        Ok(Learned::new(variant, net, self.learned.clone())?)
     }
 
     /// Builds the estimator for a vehicle (the inverse model needs its parameters).
@@ -124,6 +150,11 @@ impl EstimatorConfig {
             VariantCode::MlpS | VariantCode::MlpD | VariantCode::Kal | VariantCode::MlpCl => {
                 Box::new(self.learned()?)
             }
+            VariantCode::Fuse => Box::new(Fused::new(
+                Box::new(Rls::new(self.rls)),
+                Box::new(self.learned()?),
+                self.fuse,
+            )),
         };
         Ok(Estimator::new(
             vehicle,

@@ -120,8 +120,8 @@ pub struct Comparison {
 pub fn default_variants(loop_mode: LoopMode) -> Vec<VariantCode> {
     use VariantCode::*;
     match loop_mode {
-        LoopMode::Closed => vec![Gt, Oracle, Fixed, Rls, RlsCd, MlpS, MlpD, Kal, MlpCl],
-        LoopMode::Open => vec![Rls, RlsCd, MlpS, MlpD, Kal, MlpCl],
+        LoopMode::Closed => vec![Gt, Oracle, Fixed, Rls, RlsCd, MlpS, MlpD, Kal, MlpCl, Fuse],
+        LoopMode::Open => vec![Rls, RlsCd, MlpS, MlpD, Kal, MlpCl, Fuse],
     }
 }
 
@@ -468,8 +468,8 @@ fn comparisons(rows: &[EvalRow], scenarios: &[String], loop_mode: LoopMode) -> V
             let (m, g) = (row(rows, s, MlpCl.name())?, row(rows, s, Gt.name())?);
             Some(m.stop_distance_m <= 1.05 * g.stop_distance_m)
         });
-        claim("rls-cd (recommended) stops within 2 % of gt", n, &|s| {
-            let (r, g) = (row(rows, s, RlsCd.name())?, row(rows, s, Gt.name())?);
+        claim("fuse (recommended) stops within 2 % of gt", n, &|s| {
+            let (r, g) = (row(rows, s, Fuse.name())?, row(rows, s, Gt.name())?);
             Some(r.stop_distance_m <= 1.02 * g.stop_distance_m)
         });
     }

@@ -28,7 +28,7 @@ impl NetworkKind {
         match variant {
             VariantCode::MlpS => Some(Self::Standard),
             VariantCode::MlpD | VariantCode::Kal => Some(Self::Dropout),
-            VariantCode::MlpCl => Some(Self::ClosedLoop),
+            VariantCode::MlpCl | VariantCode::Fuse => Some(Self::ClosedLoop),
             _ => None,
         }
     }

@@ -1,10 +1,12 @@
 //! The estimator interface and its variants (docs/estimators.md#interface-and-variants).
 
 mod fixed;
+mod fused;
 mod gt;
 mod rls;
 
 pub use fixed::FixedSetPoint;
+pub use fused::{fuse, FuseConfig, Fused, Probe};
 pub use gt::GroundTruth;
 pub use rls::{ChangeDetection, NoiseAdaptation, PeakFinder, Rls, RlsConfig};
 

@@ -1,0 +1,229 @@
+use super::{EstimatorInput, OptimalSlipEstimator, RawEstimate};
+use slipstream_schemas::VariantCode;
+
+/// `fuse`: two estimators fed the same pairs, their answers weighed by their variances
+/// (docs/estimators.md#fuse) — the paper's rule "trust the estimate that is surer", applied
+/// across estimators instead of inside one.
+///
+/// With σ₁ and σ₂ both finite and positive, λ̂* = (σ₂² λ₁ + σ₁² λ₂) / (σ₁² + σ₂²), the mean of
+/// the product of the two Gaussians. Its σ² is the product's variance plus the weighted spread
+/// of the two answers about it, w₁ w₂ (λ₁ − λ₂)², so that two confident estimators that
+/// disagree do not make a confident fusion. Where only one answer is usable, it is the answer.
+///
+/// A fit of pairs that all lie at one slip cannot see where the curve turns: after a change
+/// to a grippier runway both parts can agree on the old, low optimum and the set point never
+/// moves far enough to learn better. The fusion therefore adds a small [`Probe`] to its answer,
+/// a dither sized by its own σ, so that an unsure estimate keeps exciting the fit.
+pub struct Fused {
+    parts: [Box<dyn OptimalSlipEstimator>; 2],
+    config: FuseConfig,
+    last: [RawEstimate; 2],
+}
+
+/// Settings of `fuse`.
+#[derive(serde::Serialize, Debug, Clone, Copy, PartialEq)]
+pub struct FuseConfig {
+    /// The σ given to the second part's answer in place of its own (`None`: its own).
+    pub second_sigma: Option<f64>,
+    pub probe: Probe,
+}
+
+impl FuseConfig {
+    /// `mlp-cl` enters the fusion with σ 0.5, not its calibrated 0.11
+    /// (docs/estimators.md#fuse: its error is a bias that lasts, not noise that averages out).
+    pub const DEFAULT: Self = Self {
+        second_sigma: Some(0.5),
+        probe: Probe::DEFAULT,
+    };
+}
+
+/// A sine dither on the estimate, of amplitude min(`sigmas` · σ, `max`) and period
+/// `period_ticks`: none when σ is 0 or unknown. Deterministic (a function of the tick).
+#[derive(serde::Serialize, Debug, Clone, Copy, PartialEq)]
+pub struct Probe {
+    pub sigmas: f64,
+    pub max: f64,
+    pub period_ticks: u64,
+}
+
+impl Probe {
+    /// Chosen by sweep (docs/estimators.md#fuse): half a σ, at most 0.06, every 0.5 s.
+    pub const DEFAULT: Self = Self {
+        sigmas: 0.5,
+        max: 0.06,
+        period_ticks: 500,
+    };
+    /// No dither.
+    pub const OFF: Self = Self {
+        sigmas: 0.0,
+        max: 0.0,
+        period_ticks: 500,
+    };
+
+    /// The offset at `tick` for an estimate of uncertainty `sigma`.
+    pub fn offset(&self, tick: u64, sigma: f64) -> f64 {
+        if !(sigma.is_finite() && sigma > 0.0 && self.sigmas > 0.0 && self.period_ticks > 0) {
+            return 0.0;
+        }
+        let phase = (tick % self.period_ticks) as f64 / self.period_ticks as f64;
+        (self.sigmas * sigma).min(self.max) * (std::f64::consts::TAU * phase).sin()
+    }
+
+    /// What is wrong with the settings, if anything.
+    pub fn problem(&self) -> Option<String> {
+        if !(self.sigmas.is_finite() && self.sigmas >= 0.0) {
+            Some(format!(
+                "probe amplitude {} σ must be finite and ≥ 0",
+                self.sigmas
+            ))
+        } else if !(self.max.is_finite() && (0.0..0.5).contains(&self.max)) {
+            Some(format!("probe bound {} must be in [0, 0.5)", self.max))
+        } else if self.period_ticks < 2 {
+            Some(format!(
+                "probe period {} ticks must be at least 2",
+                self.period_ticks
+            ))
+        } else {
+            None
+        }
+    }
+}
+
+impl Fused {
+    pub fn new(
+        first: Box<dyn OptimalSlipEstimator>,
+        second: Box<dyn OptimalSlipEstimator>,
+        config: FuseConfig,
+    ) -> Self {
+        Self {
+            parts: [first, second],
+            config,
+            last: [RawEstimate::INVALID; 2],
+        }
+    }
+
+    /// The latest answers of the two parts, before fusion (the second with the σ it was
+    /// weighed by).
+    pub fn parts(&self) -> [RawEstimate; 2] {
+        self.last
+    }
+}
+
+fn usable(e: &RawEstimate) -> bool {
+    e.valid && e.optimal_slip.is_finite()
+}
+
+/// The fusion of two raw estimates (see [`Fused`]).
+pub fn fuse(a: RawEstimate, b: RawEstimate) -> RawEstimate {
+    match (usable(&a), usable(&b)) {
+        (false, false) => RawEstimate::INVALID,
+        (true, false) => a,
+        (false, true) => b,
+        (true, true) => {
+            let (va, vb) = (a.sigma * a.sigma, b.sigma * b.sigma);
+            if !(va > 0.0 && vb > 0.0 && va.is_finite() && vb.is_finite()) {
+                // A part without a usable σ says nothing about how far to trust it: the plain mean.
+                return RawEstimate {
+                    optimal_slip: 0.5 * (a.optimal_slip + b.optimal_slip),
+                    sigma: f64::NAN,
+                    valid: true,
+                };
+            }
+            let wa = vb / (va + vb);
+            let wb = 1.0 - wa;
+            let spread = a.optimal_slip - b.optimal_slip;
+            RawEstimate {
+                optimal_slip: wa * a.optimal_slip + wb * b.optimal_slip,
+                sigma: (va * vb / (va + vb) + wa * wb * spread * spread).sqrt(),
+                valid: true,
+            }
+        }
+    }
+}
+
+impl OptimalSlipEstimator for Fused {
+    fn variant(&self) -> VariantCode {
+        VariantCode::Fuse
+    }
+
+    fn estimate(&mut self, input: &EstimatorInput) -> RawEstimate {
+        let [first, second] = &mut self.parts;
+        let (a, mut b) = (first.estimate(input), second.estimate(input));
+        if let Some(sigma) = self.config.second_sigma {
+            b.sigma = sigma;
+        }
+        self.last = [a, b];
+        let mut fused = fuse(a, b);
+        if fused.valid {
+            fused.optimal_slip += self.config.probe.offset(input.tick, fused.sigma);
+        }
+        fused
+    }
+
+    fn reset(&mut self) {
+        for part in &mut self.parts {
+            part.reset();
+        }
+        self.last = [RawEstimate::INVALID; 2];
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn raw(optimal_slip: f64, sigma: f64) -> RawEstimate {
+        RawEstimate {
+            optimal_slip,
+            sigma,
+            valid: true,
+        }
+    }
+
+    #[test]
+    fn the_surer_estimate_weighs_more() {
+        let f = fuse(raw(0.10, 0.01), raw(0.20, 0.03));
+        assert!((f.optimal_slip - 0.11).abs() < 1e-12, "{f:?}");
+        // Product variance 9e-6 / 1e-5 = 9e-5 plus the spread 0.9 · 0.1 · 0.01 = 9e-4.
+        assert!((f.sigma - (9e-5f64 + 9e-4).sqrt()).abs() < 1e-12, "{f:?}");
+        let even = fuse(raw(0.10, 0.02), raw(0.20, 0.02));
+        assert!((even.optimal_slip - 0.15).abs() < 1e-12);
+    }
+
+    #[test]
+    fn agreement_makes_the_fusion_surer_than_either_part() {
+        let f = fuse(raw(0.15, 0.02), raw(0.15, 0.02));
+        assert!((f.sigma - 0.02 / 2f64.sqrt()).abs() < 1e-12, "{f:?}");
+    }
+
+    #[test]
+    fn the_probe_scales_with_sigma_is_bounded_and_needs_a_sigma() {
+        let p = Probe::DEFAULT;
+        // A quarter period in: the crest of the sine.
+        assert!((p.offset(125, 0.04) - 0.02).abs() < 1e-12);
+        assert!((p.offset(125, 1.0) - 0.06).abs() < 1e-12);
+        assert!((p.offset(375, 0.04) + 0.02).abs() < 1e-12);
+        assert_eq!(p.offset(0, 0.04), 0.0);
+        assert_eq!(p.offset(125, 0.0), 0.0);
+        assert_eq!(p.offset(125, f64::NAN), 0.0);
+        assert_eq!(Probe::OFF.offset(125, 0.04), 0.0);
+        let mean: f64 = (0..500).map(|t| p.offset(t, 0.04)).sum::<f64>() / 500.0;
+        assert!(mean.abs() < 1e-12, "{mean}");
+        assert!(p.problem().is_none());
+        let bad = Probe {
+            period_ticks: 1,
+            ..p
+        };
+        assert!(bad.problem().unwrap().contains("period"));
+    }
+
+    #[test]
+    fn an_unusable_part_leaves_the_other() {
+        let good = raw(0.12, 0.05);
+        assert_eq!(fuse(good, RawEstimate::INVALID), good);
+        assert_eq!(fuse(RawEstimate::INVALID, good), good);
+        assert!(!fuse(RawEstimate::INVALID, RawEstimate::INVALID).valid);
+        let no_sigma = fuse(raw(0.1, f64::NAN), raw(0.2, 0.05));
+        assert!((no_sigma.optimal_slip - 0.15).abs() < 1e-12 && no_sigma.sigma.is_nan());
+    }
+}
