@@ -466,8 +466,8 @@ fn a_recorder_that_falls_behind_in_realtime_is_reported_loudly() {
         "behind.csv",
     );
     stack.wait_for_ticks(1000);
-    // Stopped for longer than its 256-sample queues last at 1 kHz.
-    stack.pause("slipstream-recorder", Duration::from_millis(600));
+    // Stopped for longer than its 2,048-sample queues last at 1 kHz.
+    stack.pause("slipstream-recorder", Duration::from_millis(2600));
     let (out, _) = stack.wait(Duration::from_secs(30));
     let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
     let summary = json(&out);

@@ -24,9 +24,16 @@ pub type Sub<T> = Subscriber<Ipc, T, ()>;
 /// The sending end of a wake-up event.
 pub type Notify = Notifier<Ipc>;
 
-/// Subscribers' queue: deep enough that no process ever waits on a slow reader in normal
-/// operation; when one does fall behind, the publisher waits (nothing is dropped).
+/// The queue of a loop process's subscriber: deep enough that no process ever waits on a slow
+/// reader in normal operation; when one does fall behind, the publisher waits in lockstep
+/// (nothing is dropped) and drops in realtime.
 pub const BUFFER: usize = 256;
+
+/// The queue of an observer's subscriber (the launcher's observer, the recorder, the live
+/// bridge), and the most any subscriber of a service may ask for: 2 s at 1 kHz, so that a host
+/// stall of a few hundred milliseconds, which realtime runs on a shared VM do see, costs an
+/// observer no sample.
+pub const OBSERVER_BUFFER: usize = 2048;
 
 /// Who a wake-up event is for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -118,7 +125,7 @@ impl Stack {
             .publish_subscribe::<T>()
             .max_publishers(4)
             .max_subscribers(8)
-            .subscriber_max_buffer_size(BUFFER)
+            .subscriber_max_buffer_size(OBSERVER_BUFFER)
             .history_size(0)
             .enable_safe_overflow(false)
             .open_or_create()
@@ -144,19 +151,27 @@ impl Stack {
     /// observer and the recorder read.
     pub fn subscribe_all(&self) -> Result<AllChannels> {
         Ok((
-            self.subscriber::<Measurement>()?,
-            self.subscriber::<Truth>()?,
-            self.subscriber::<Estimate>()?,
-            self.subscriber::<Command>()?,
-            self.subscriber::<Timing>()?,
-            self.subscriber::<Log>()?,
+            self.queue::<Measurement>(OBSERVER_BUFFER)?,
+            self.queue::<Truth>(OBSERVER_BUFFER)?,
+            self.queue::<Estimate>(OBSERVER_BUFFER)?,
+            self.queue::<Command>(OBSERVER_BUFFER)?,
+            self.queue::<Timing>(OBSERVER_BUFFER)?,
+            self.queue::<Log>(OBSERVER_BUFFER)?,
         ))
     }
 
+    /// A loop process's subscriber, with a queue of [`BUFFER`].
     pub fn subscriber<T: Sample + ZeroCopySend + Debug>(&self) -> Result<Subscriber<Ipc, T, ()>> {
+        self.queue::<T>(BUFFER)
+    }
+
+    fn queue<T: Sample + ZeroCopySend + Debug>(
+        &self,
+        depth: usize,
+    ) -> Result<Subscriber<Ipc, T, ()>> {
         self.topic::<T>()?
             .subscriber_builder()
-            .buffer_size(BUFFER)
+            .buffer_size(depth)
             .create()
             .map_err(|e| anyhow!("cannot create a subscriber on {}: {e:?}", T::TOPIC))
     }

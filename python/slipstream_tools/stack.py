@@ -24,8 +24,10 @@ from typing import Any, Callable, Iterator
 from . import samples
 
 # The service settings every process of the stack opens its services with (the `ipc` crate):
-# an opener whose settings differ would not connect.
+# an opener whose settings differ would not connect. A loop process's queue holds BUFFER
+# samples, an observer's (the tap) OBSERVER_BUFFER, the most a service allows.
 BUFFER = 256
+OBSERVER_BUFFER = 2048
 MAX_PUBLISHERS = 4
 MAX_SUBSCRIBERS = 8
 EVENT_MAX_NOTIFIERS = 8
@@ -129,7 +131,7 @@ class Node:
             .publish_subscribe(sample_type)
             .max_publishers(MAX_PUBLISHERS)
             .max_subscribers(MAX_SUBSCRIBERS)
-            .subscriber_max_buffer_size(BUFFER)
+            .subscriber_max_buffer_size(OBSERVER_BUFFER)
             .history_size(0)
             .enable_safe_overflow(False)
             .open_or_create()
@@ -138,8 +140,8 @@ class Node:
     def publisher(self, sample_type):
         return self._topic(sample_type).publisher_builder().create()
 
-    def subscriber(self, sample_type):
-        return self._topic(sample_type).subscriber_builder().buffer_size(BUFFER).create()
+    def subscriber(self, sample_type, depth: int = BUFFER):
+        return self._topic(sample_type).subscriber_builder().buffer_size(depth).create()
 
     def _event(self, who: str):
         name = self.iox2.ServiceName.new(service_name(self.namespace, f"/wake/{who}"))
@@ -285,12 +287,13 @@ def tap(
     """Batches of `sample_type`'s samples from a running stack, as numpy structured arrays
     (one field per sample field); ends once no sample came for `timeout_s`. A tap is an
     observer: the plant does not wait for it, so a tap that starts late sees from then on,
-    and one that reads slower than 1 kHz in a realtime run loses samples past its queue."""
+    and one that reads slower than 1 kHz in a realtime run loses samples past its queue
+    (OBSERVER_BUFFER samples, 2 s at 1 kHz)."""
     import numpy as np  # noqa: PLC0415
 
     dtype = np.dtype(sample_type)
     node = Node(namespace, "tap")
-    subscriber = node.subscriber(sample_type)
+    subscriber = node.subscriber(sample_type, OBSERVER_BUFFER)
     rows: list[bytes] = []
     last = time.monotonic()
     while True:

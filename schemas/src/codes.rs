@@ -193,7 +193,7 @@ mod tests {
         let err = VariantCode::from_name("lstm").unwrap_err();
         assert_eq!(
             err.to_string(),
-            "unknown estimator variant `lstm`; valid: gt, fixed, rls, mlp-s, mlp-d, kal, rls-cd, mlp-cl, oracle"
+            "unknown estimator variant `lstm`; valid: gt, fixed, rls, mlp-s, mlp-d, kal, rls-cd, mlp-cl, oracle, fuse"
         );
         assert!(SurfaceCode::from_code(99).is_err());
     }
