@@ -230,12 +230,15 @@ try:
             ticks.extend(int(t) for t in batch["tick"])
             if time.monotonic() - started > 1.5:
                 break
-    # In order; a realtime plant skips the ticks of an overrun, so a gap may be the host's.
+    # In order, and nearly no gap. A realtime plant skips the ticks of an overrun (a host stall
+    # of 84 ms skips 84 ticks that were never published), so a gap's length is the host's; a
+    # tap that lost samples would show many gaps, one each time its full queue drained.
     steps = sorted({b - a for a, b in zip(ticks, ticks[1:])})
+    gaps = sum(1 for a, b in zip(ticks, ticks[1:]) if b - a > 1)
     span = ticks[-1] - ticks[0] + 1 if ticks else 0
-    print(f"     tapped {len(ticks)} truth samples of {span} ticks in 1.5 s (steps {steps[:6]})")
+    print(f"     tapped {len(ticks)} truth samples of {span} ticks in 1.5 s (steps {steps[:6]}, {gaps} gaps)")
     check("the tap yields the truth in order, nearly every tick",
-          len(ticks) > 500 and steps[0] >= 1 and len(ticks) >= 0.95 * span, (len(ticks), span, steps[:6]))
+          len(ticks) > 500 and steps[0] >= 1 and gaps <= 0.02 * len(ticks), (len(ticks), span, steps[:6], gaps))
 finally:
     live.terminate()
     live.wait(timeout=30)
