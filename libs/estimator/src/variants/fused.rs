@@ -17,7 +17,6 @@ use slipstream_schemas::VariantCode;
 pub struct Fused {
     parts: [Box<dyn OptimalSlipEstimator>; 2],
     config: FuseConfig,
-    last: [RawEstimate; 2],
 }
 
 /// Settings of `fuse`.
@@ -53,13 +52,6 @@ impl Probe {
         max: 0.06,
         period_ticks: 500,
     };
-    /// No dither.
-    pub const OFF: Self = Self {
-        sigmas: 0.0,
-        max: 0.0,
-        period_ticks: 500,
-    };
-
     /// The offset at `tick` for an estimate of uncertainty `sigma`.
     pub fn offset(&self, tick: u64, sigma: f64) -> f64 {
         if !(sigma.is_finite() && sigma > 0.0 && self.sigmas > 0.0 && self.period_ticks > 0) {
@@ -98,14 +90,7 @@ impl Fused {
         Self {
             parts: [first, second],
             config,
-            last: [RawEstimate::INVALID; 2],
         }
-    }
-
-    /// The latest answers of the two parts, before fusion (the second with the σ it was
-    /// weighed by).
-    pub fn parts(&self) -> [RawEstimate; 2] {
-        self.last
     }
 }
 
@@ -152,7 +137,6 @@ impl OptimalSlipEstimator for Fused {
         if let Some(sigma) = self.config.second_sigma {
             b.sigma = sigma;
         }
-        self.last = [a, b];
         let mut fused = fuse(a, b);
         if fused.valid {
             fused.optimal_slip += self.config.probe.offset(input.tick, fused.sigma);
@@ -164,7 +148,6 @@ impl OptimalSlipEstimator for Fused {
         for part in &mut self.parts {
             part.reset();
         }
-        self.last = [RawEstimate::INVALID; 2];
     }
 }
 
@@ -206,7 +189,8 @@ mod tests {
         assert_eq!(p.offset(0, 0.04), 0.0);
         assert_eq!(p.offset(125, 0.0), 0.0);
         assert_eq!(p.offset(125, f64::NAN), 0.0);
-        assert_eq!(Probe::OFF.offset(125, 0.04), 0.0);
+        let off = Probe { sigmas: 0.0, ..p };
+        assert_eq!(off.offset(125, 0.04), 0.0);
         let mean: f64 = (0..500).map(|t| p.offset(t, 0.04)).sum::<f64>() / 500.0;
         assert!(mean.abs() < 1e-12, "{mean}");
         assert!(p.problem().is_none());
