@@ -75,6 +75,7 @@ impl EstimatorConfig {
         };
         if matches!(variant, VariantCode::MlpCl | VariantCode::Fuse) {
             learned.warm_up_ticks = 0;
+            learned.hold_when_locked = true;
         }
         Self {
             variant,

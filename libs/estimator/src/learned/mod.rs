@@ -22,7 +22,7 @@ pub use model::{
 };
 pub use network::{Mlp, HIDDEN, INPUT};
 
-use crate::variants::{EstimatorInput, OptimalSlipEstimator, RawEstimate};
+use crate::variants::{EstimatorInput, OptimalSlipEstimator, RawEstimate, LOCKED_SLIP};
 use slipstream_schemas::VariantCode;
 
 /// How the window is laid out for the network.
@@ -65,6 +65,12 @@ pub struct LearnedConfig {
     /// The σ offered by a network without dropout passes (`mlp-s`, `mlp-cl`): a constant,
     /// calibrated on the generalisation sweep (docs/estimators.md#sigma-of-the-networks-without-dropout).
     pub constant_sigma: Option<f64>,
+    /// Hold the last answer, instead of running the network, while the window holds a pair of
+    /// a locking wheel (λ̂ ≥ [`LOCKED_SLIP`]). On for `mlp-cl`: it learned from braking that
+    /// never locks (the guard releases first) and answers such windows with a peak far from
+    /// any runway's (docs/estimators.md#physical-sanity). The paper's networks learned whole
+    /// curves, locked end included, and keep answering.
+    pub hold_when_locked: bool,
     /// Where the weights come from.
     pub models: ModelSource,
 }
@@ -88,6 +94,7 @@ impl Default for LearnedConfig {
             warm_up_ticks: 200,
             kalman: KalmanConfig::default(),
             constant_sigma: None,
+            hold_when_locked: false,
             models: ModelSource::Shipped,
         }
     }
@@ -174,6 +181,17 @@ impl Learned {
     }
 
     /// Runs the network on the current window.
+    /// Whether the answer is held: the setting is on and a pair of the window is a locking
+    /// wheel's.
+    fn held(&self) -> bool {
+        self.config.hold_when_locked
+            && self
+                .delay
+                .window()
+                .chunks_exact(2)
+                .any(|pair| f64::from(pair[0]) >= LOCKED_SLIP)
+    }
+
     fn evaluate(&mut self) -> RawEstimate {
         let (lo, hi) = OUTPUT_RANGE;
         self.window.copy_from_slice(self.delay.window());
@@ -226,7 +244,7 @@ impl OptimalSlipEstimator for Learned {
                 .offer(input.tick, input.slip as f32, input.friction as f32)
         {
             let first = *self.first_pair_tick.get_or_insert(input.tick);
-            if input.tick.saturating_sub(first) >= self.config.warm_up_ticks {
+            if input.tick.saturating_sub(first) >= self.config.warm_up_ticks && !self.held() {
                 self.last = self.evaluate();
             }
         }
@@ -317,5 +335,53 @@ mod tests {
         }
         assert_ne!(estimator.estimate(&input(5)), first);
         assert!(first.sigma.is_finite() && first.valid);
+    }
+
+    /// Answers after each of `slips` (one pair per delay-line sample).
+    fn answers(hold_when_locked: bool, slips: &[f64]) -> Vec<f64> {
+        let (mut net, _) = dropout::tests::random_net(5);
+        net.b3 = 0.5;
+        let config = LearnedConfig {
+            warm_up_ticks: 0,
+            taps: 50,
+            hold_when_locked,
+            ..LearnedConfig::default()
+        };
+        let mut estimator = Learned::new(VariantCode::MlpCl, net, config).unwrap();
+        slips
+            .iter()
+            .enumerate()
+            .map(|(k, &slip)| {
+                let input = EstimatorInput {
+                    tick: 5 * k as u64,
+                    t_ns: 0,
+                    slip,
+                    friction: 0.2 + 0.1 * (k % 7) as f64,
+                    valid: true,
+                    true_optimal_slip: f64::NAN,
+                };
+                estimator.estimate(&input).optimal_slip
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_locked_pair_in_the_window_holds_the_answer_until_it_leaves() {
+        // 60 pairs at slip 0.1, 10 of a locked wheel, then 60 at 0.1 again.
+        let slips: Vec<f64> = (0..130)
+            .map(|k| if (60..70).contains(&k) { 1.0 } else { 0.1 })
+            .collect();
+        let held = answers(true, &slips);
+        let free = answers(false, &slips);
+        assert_eq!(held[..60], free[..60]);
+        // From the first locked pair until the last one leaves the 50-pair window, the answer
+        // is the one given before the lock.
+        for (k, y) in held.iter().enumerate().take(119).skip(60) {
+            assert_eq!(*y, held[59], "pair {k}");
+        }
+        assert_ne!(free[65], free[59], "the network does answer locked windows");
+        // The window is clean again: the network answers, as without the setting.
+        assert_eq!(held[119], free[119]);
+        assert_eq!(held[129], free[129]);
     }
 }

@@ -8,7 +8,7 @@ mod rls;
 pub use fixed::FixedSetPoint;
 pub use fused::{fuse, FuseConfig, Fused, Probe};
 pub use gt::GroundTruth;
-pub use rls::{ChangeDetection, NoiseAdaptation, PeakFinder, Rls, RlsConfig};
+pub use rls::{ChangeDetection, NoiseAdaptation, PeakFinder, Rls, RlsConfig, LOCKED_SLIP};
 
 use slipstream_schemas::VariantCode;
 
