@@ -143,8 +143,18 @@ pub fn wait_for_services(child: &Child) -> Vec<(u32, String)> {
     let until = Instant::now() + Duration::from_secs(20);
     loop {
         let kids = children_of(child.id());
-        // A child caught between fork and exec still shows the launcher's name.
-        if kids.len() == 4 && kids.iter().all(|(_, name)| name != "slipstream") {
+        // A child caught between fork and exec still shows the launcher's name, or part of
+        // it ("slipst" has been seen): wait until every child has a service's name.
+        let named = |name: &str| {
+            [
+                "slipstream-recorder",
+                "slipstream-plant",
+                "slipstream-estimator",
+                "slipstream-controller",
+            ]
+            .contains(&name)
+        };
+        if kids.len() == 4 && kids.iter().all(|(_, name)| named(name)) {
             return kids;
         }
         assert!(Instant::now() < until, "services did not start: {kids:?}");
