@@ -3,6 +3,7 @@
 
 use anyhow::Result;
 use slipstream_train::study::{self, ClosedLoopOptions, PaperOptions};
+use slipstream_train::WindowShuffle;
 use std::path::PathBuf;
 
 #[derive(clap::Args)]
@@ -34,9 +35,11 @@ pub struct TrainArgs {
     /// L2 weight decay (default: the paper's 1e-4; the authors' code uses 1e-7).
     #[arg(long, conflicts_with = "closed_loop")]
     weight_decay: Option<f64>,
-    /// Shuffle the pairs inside each training window (the authors' `--shuffleWindow`).
-    #[arg(long)]
-    shuffle_window: bool,
+    /// Shuffle the pairs inside the training windows: `all` (the authors' `--shuffleWindow`;
+    /// the default when the flag has no value), `copy` (every window once in the live order
+    /// and once shuffled) or `half` (every other window shuffled).
+    #[arg(long, value_name = "HOW", num_args = 0..=1, default_missing_value = "all")]
+    shuffle_window: Option<WindowShuffle>,
     /// With --closed-loop: new runways per round.
     #[arg(long, default_value_t = 200, requires = "closed_loop")]
     runs: u64,
@@ -51,7 +54,7 @@ pub fn train(args: TrainArgs) -> Result<()> {
             epochs: args.epochs.unwrap_or(20),
             seed: args.seed,
             out: args.out,
-            shuffle_window: args.shuffle_window,
+            shuffle_window: args.shuffle_window.unwrap_or_default(),
         })?;
         println!("round  windows  validation RMSE  best epoch");
         for r in &card.rounds {
@@ -69,7 +72,7 @@ pub fn train(args: TrainArgs) -> Result<()> {
         out: args.out,
         batch_size: args.batch_size,
         weight_decay: args.weight_decay,
-        shuffle_window: args.shuffle_window,
+        shuffle_window: args.shuffle_window.unwrap_or_default(),
     })?;
     println!(
         "learning report (RMSE of λ̂* per window; mlp-d: mean of {} MC passes)",

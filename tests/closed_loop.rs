@@ -151,7 +151,11 @@ fn mlp_cl_holds_through_a_locked_wheel_in_open_loop() {
         let (held, free) = (run(&held).unwrap(), run(&free).unwrap());
         assert!(held.wheel_locked, "{name}: {held:?}");
         assert!(held.rmse <= bound, "{name}: RMSE {} held", held.rmse);
-        assert!(free.rmse > 0.15, "{name}: RMSE {} without holding", free.rmse);
+        assert!(
+            free.rmse > 0.15,
+            "{name}: RMSE {} without holding",
+            free.rmse
+        );
     }
 }
 

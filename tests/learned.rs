@@ -19,7 +19,8 @@ fn card_dataset(card: &serde_json::Value) -> (u64, slipstream_train::Dataset) {
     let seed = card["seed"].as_u64().unwrap();
     let dataset = DatasetConfig {
         seed,
-        shuffle_window: card["dataset"]["shuffle_window"].as_bool().unwrap_or(false),
+        shuffle_window: serde_json::from_value(card["dataset"]["shuffle_window"].clone())
+            .unwrap_or_default(),
         ..DatasetConfig::default()
     }
     .generate();
@@ -211,7 +212,8 @@ fn learned_variants_run_closed_loop_deterministically() {
 }
 
 /// A fresh training of the shipped configuration (the card's) gives the shipped file byte for
-/// byte. Only `mlp-s` runs by default: it takes about 2.5 minutes on 2 cores.
+/// byte. Ignored by default: with each training window also fed shuffled (the card's
+/// `shuffle_window: copy`), each network takes about 13 minutes on 2 cores.
 fn fresh_training_equals_the_shipped(name: &str, dropout: f64, shipped: &[u8]) {
     let card = card();
     let (seed, dataset) = card_dataset(&card);
@@ -237,13 +239,38 @@ fn card_best_epoch(card: &serde_json::Value, name: &str) -> usize {
     card["best_epochs"][i].as_u64().unwrap() as usize
 }
 
+/// What every test run checks of the training instead: the card's recipe, one epoch, twice
+/// from the card's seed, gives the same file byte for byte, and another seed does not.
 #[test]
+fn training_the_shipped_recipe_is_reproducible_from_its_seed() {
+    let card = card();
+    let (seed, dataset) = card_dataset(&card);
+    let one_epoch = |seed| {
+        let config = slipstream_train::TrainConfig {
+            epochs: 1,
+            ..slipstream_train::TrainConfig::paper(0.0, seed)
+        };
+        slipstream_train::train(&dataset, &config, |_| {})
+            .unwrap()
+            .safetensors
+    };
+    let (a, b) = (one_epoch(seed), one_epoch(seed));
+    assert!(a == b, "two trainings from seed {seed} differ");
+    assert!(
+        one_epoch(seed + 1) != a,
+        "seed {} trained the same",
+        seed + 1
+    );
+}
+
+#[test]
+#[ignore = "about 13 minutes on 2 cores; `cargo test --release --features slipstream/train --test learned -- --ignored`"]
 fn a_fresh_training_reproduces_the_shipped_mlp_s() {
     fresh_training_equals_the_shipped("mlp-s", 0.0, learned::SHIPPED_MLP_S);
 }
 
 #[test]
-#[ignore = "about 3 minutes on 2 cores; `cargo test --release --features slipstream/train --test learned -- --ignored`"]
+#[ignore = "about 13 minutes on 2 cores; `cargo test --release --features slipstream/train --test learned -- --ignored`"]
 fn a_fresh_training_reproduces_the_shipped_mlp_d() {
     fresh_training_equals_the_shipped("mlp-d", 0.075, learned::SHIPPED_MLP_D);
 }

@@ -27,11 +27,64 @@ pub struct DatasetConfig {
     pub validation_curves: usize,
     /// Seed of the split and of the noise.
     pub seed: u64,
-    /// Shuffle the pairs inside each training window (validation, test and the references keep
-    /// the live order): a network trained so answers the same whatever the pairs' order, as
-    /// the authors' published networks nearly do (their dataset builder has the option).
-    #[serde(skip_serializing_if = "std::ops::Not::not")]
-    pub shuffle_window: bool,
+    /// Whether the pairs inside the training windows are shuffled (validation, test and the
+    /// references keep the live order): a network trained so answers the same whatever the
+    /// pairs' order, as the authors' published networks nearly do (their dataset builder has
+    /// the option).
+    #[serde(skip_serializing_if = "WindowShuffle::is_off")]
+    pub shuffle_window: WindowShuffle,
+}
+
+/// How the pairs inside the training windows are ordered (docs/learning.md#training-recipe).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum WindowShuffle {
+    /// The live order, oldest pair first (the paper's).
+    #[default]
+    Off,
+    /// Every window's pairs in a random order of its own (the authors' `--shuffleWindow`).
+    All,
+    /// Every window twice: once in the live order and once shuffled.
+    Copy,
+    /// Every other window shuffled, the rest in the live order (as many windows as `Off`).
+    Half,
+}
+
+impl WindowShuffle {
+    pub fn is_off(&self) -> bool {
+        *self == Self::Off
+    }
+
+    /// `windows` ordered as this says, with `rng` for the permutations.
+    pub fn apply(self, windows: &mut Windows, rng: &mut StdRng) {
+        match self {
+            Self::Off => {}
+            Self::All => windows.shuffle_pairs(rng),
+            Self::Copy => {
+                let mut shuffled = windows.clone();
+                shuffled.shuffle_pairs(rng);
+                windows.append(shuffled);
+            }
+            Self::Half => windows.shuffle_pairs_of(rng, |k| k % 2 == 1),
+        }
+    }
+}
+
+impl std::str::FromStr for WindowShuffle {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "off" => Ok(Self::Off),
+            "all" => Ok(Self::All),
+            "copy" => Ok(Self::Copy),
+            "half" => Ok(Self::Half),
+            other => Err(format!(
+                "unknown window shuffle `{other}`: use off, all (every window shuffled), copy \
+                 (every window once in order and once shuffled) or half (every other window \
+                 shuffled)"
+            )),
+        }
+    }
 }
 
 impl Default for DatasetConfig {
@@ -46,7 +99,7 @@ impl Default for DatasetConfig {
             train_curves: 25,
             validation_curves: 5,
             seed: 1,
-            shuffle_window: false,
+            shuffle_window: WindowShuffle::Off,
         }
     }
 }
@@ -63,12 +116,22 @@ pub struct Windows {
 impl Windows {
     /// Permutes the (λ, μ) pairs inside every window, each window its own permutation.
     pub fn shuffle_pairs(&mut self, rng: &mut StdRng) {
+        self.shuffle_pairs_of(rng, |_| true);
+    }
+
+    /// Permutes the pairs inside the windows whose index `pick` chooses.
+    pub fn shuffle_pairs_of(&mut self, rng: &mut StdRng, pick: impl Fn(usize) -> bool) {
         let n = self.len();
         if n == 0 {
             return;
         }
         let width = self.inputs.len() / n;
-        for window in self.inputs.chunks_exact_mut(width) {
+        for (_, window) in self
+            .inputs
+            .chunks_exact_mut(width)
+            .enumerate()
+            .filter(|(k, _)| pick(*k))
+        {
             for i in (1..width / 2).rev() {
                 let j = rng.random_range(0..=i);
                 window.swap(2 * i, 2 * j);
@@ -185,10 +248,11 @@ impl DatasetConfig {
             w
         };
         let mut train = windows(&split.train);
-        if self.shuffle_window {
-            // Its own generator, so that everything else is as without the option.
-            train.shuffle_pairs(&mut StdRng::seed_from_u64(self.seed ^ 0x5348_5546));
-        }
+        // Its own generator, so that everything else is as without the option.
+        self.shuffle_window.apply(
+            &mut train,
+            &mut StdRng::seed_from_u64(self.seed ^ 0x5348_5546),
+        );
         Dataset {
             train,
             validation: windows(&split.validation),
@@ -275,7 +339,7 @@ mod tests {
     fn shuffled_windows_keep_their_pairs_and_nothing_else_changes() {
         let plain = DatasetConfig::default().generate();
         let shuffled = DatasetConfig {
-            shuffle_window: true,
+            shuffle_window: WindowShuffle::All,
             ..DatasetConfig::default()
         }
         .generate();
@@ -306,6 +370,61 @@ mod tests {
             reordered > plain.train.len() * 9 / 10,
             "{reordered} windows reordered"
         );
+    }
+
+    #[test]
+    fn copy_and_half_keep_windows_in_the_live_order_beside_shuffled_ones() {
+        let plain = DatasetConfig::default().generate();
+        let all = DatasetConfig {
+            shuffle_window: WindowShuffle::All,
+            ..DatasetConfig::default()
+        }
+        .generate();
+        let copy = DatasetConfig {
+            shuffle_window: WindowShuffle::Copy,
+            ..DatasetConfig::default()
+        }
+        .generate();
+        let n = plain.train.len();
+        assert_eq!(copy.train.len(), 2 * n);
+        assert_eq!(copy.validation, plain.validation);
+        assert_eq!(copy.test, plain.test);
+        let width = plain.train.inputs.len() / n;
+        // The first half is the live order, the second the same windows shuffled as `All` does.
+        assert_eq!(copy.train.inputs[..n * width], plain.train.inputs[..]);
+        assert_eq!(copy.train.inputs[n * width..], all.train.inputs[..]);
+        assert_eq!(copy.train.targets[..n], plain.train.targets[..]);
+        assert_eq!(copy.train.targets[n..], plain.train.targets[..]);
+        let half = DatasetConfig {
+            shuffle_window: WindowShuffle::Half,
+            ..DatasetConfig::default()
+        }
+        .generate();
+        assert_eq!(half.train.len(), n);
+        assert_eq!(half.train.targets, plain.train.targets);
+        let (mut kept, mut moved) = (0, 0);
+        for (k, (a, b)) in plain
+            .train
+            .inputs
+            .chunks_exact(width)
+            .zip(half.train.inputs.chunks_exact(width))
+            .enumerate()
+        {
+            if k % 2 == 0 {
+                assert_eq!(a, b, "window {k} is in the live order");
+                kept += 1;
+            } else {
+                moved += usize::from(a != b);
+            }
+        }
+        assert!(
+            moved > kept * 9 / 10,
+            "{moved} of {} odd windows reordered",
+            n - kept
+        );
+        assert_eq!("copy".parse::<WindowShuffle>(), Ok(WindowShuffle::Copy));
+        let err = "sorted".parse::<WindowShuffle>().unwrap_err();
+        assert!(err.contains("`sorted`") && err.contains("copy"), "{err}");
     }
 
     #[test]

@@ -4,7 +4,8 @@
 
 use crate::closed_loop::{self, Collect, Drivers};
 use crate::{
-    evaluate, Card, Dataset, DatasetConfig, EpochReport, LearningRow, TrainConfig, Windows,
+    evaluate, Card, Dataset, DatasetConfig, EpochReport, LearningRow, TrainConfig, WindowShuffle,
+    Windows,
 };
 use anyhow::{Context, Result};
 use indicatif::ProgressBar;
@@ -61,7 +62,7 @@ pub struct PaperOptions {
     /// `false` for the paper's.
     pub batch_size: Option<usize>,
     pub weight_decay: Option<f64>,
-    pub shuffle_window: bool,
+    pub shuffle_window: WindowShuffle,
 }
 
 impl PaperOptions {
@@ -87,10 +88,11 @@ fn describe(dataset: &Dataset) -> String {
         dataset.validation.len(),
         dataset.test.len(),
         dataset.dry.len(),
-        if config.shuffle_window {
-            "; training windows shuffled"
-        } else {
-            ""
+        match config.shuffle_window {
+            WindowShuffle::Off => "",
+            WindowShuffle::All => "; training windows shuffled",
+            WindowShuffle::Copy => "; training windows in order and once more shuffled",
+            WindowShuffle::Half => "; every other training window shuffled",
         }
     )
 }
@@ -196,10 +198,10 @@ pub struct ClosedLoopCard {
     pub validation_windows: usize,
     pub keep_every_sample: u64,
     pub training: TrainConfig,
-    /// Whether the pairs inside each training window were shuffled (validation keeps the live
+    /// Whether the pairs inside the training windows were shuffled (validation keeps the live
     /// order).
-    #[serde(skip_serializing_if = "std::ops::Not::not")]
-    pub shuffle_window: bool,
+    #[serde(skip_serializing_if = "WindowShuffle::is_off")]
+    pub shuffle_window: WindowShuffle,
     pub rounds: Vec<Round>,
 }
 
@@ -219,8 +221,8 @@ pub struct ClosedLoopOptions {
     pub seed: u64,
     /// Folder for mlp-cl.safetensors and mlp-cl.card.json.
     pub out: PathBuf,
-    /// Shuffle the pairs inside each training window, every round anew.
-    pub shuffle_window: bool,
+    /// Shuffle the pairs inside the training windows, every round anew.
+    pub shuffle_window: WindowShuffle,
 }
 
 /// Collects one round's windows with a progress bar.
@@ -256,20 +258,21 @@ fn validation_windows(
     Ok((runs, windows))
 }
 
-/// The windows a round trains on: all so far, with their pairs shuffled anew each round under
-/// `--shuffle-window`.
+/// The windows a round trains on: all so far, ordered as `--shuffle-window` says (shuffled
+/// anew each round).
 fn shuffled_for_round<'a>(
     windows: &'a Windows,
     args: &ClosedLoopOptions,
     round: usize,
 ) -> std::borrow::Cow<'a, Windows> {
-    if !args.shuffle_window {
+    if args.shuffle_window.is_off() {
         return std::borrow::Cow::Borrowed(windows);
     }
     let mut copy = windows.clone();
-    copy.shuffle_pairs(&mut rand::SeedableRng::seed_from_u64(
-        args.seed ^ (round as u64) << 32,
-    ));
+    args.shuffle_window.apply(
+        &mut copy,
+        &mut rand::SeedableRng::seed_from_u64(args.seed ^ (round as u64) << 32),
+    );
     std::borrow::Cow::Owned(copy)
 }
 
