@@ -11,6 +11,9 @@ use std::time::Instant;
 
 const TICKS: u64 = 200_000;
 
+/// Writes one sample's CDR payload into a buffer.
+type WriteCdr<'a> = dyn Fn(&mut Vec<u8>) + 'a;
+
 fn samples(tick: u64) -> (Measurement, Truth, Estimate, Command, Timing) {
     let t_ns = tick * 1_000_000;
     let x = tick as f64 * 1e-3;
@@ -110,7 +113,7 @@ fn main() {
     let mut buffer = Vec::with_capacity(128);
     for tick in 0..TICKS {
         let (m, t, e, c, ti) = samples(tick);
-        let cdr: [&dyn Fn(&mut Vec<u8>); 5] = [
+        let cdr: [&WriteCdr; 5] = [
             &|b| m.write_cdr(b),
             &|b| t.write_cdr(b),
             &|b| e.write_cdr(b),

@@ -551,7 +551,10 @@ mod tests {
 
     /// Every message as (topic, sequence, log time, publish time, bytes), and the chunks'
     /// compression, of a recording.
-    fn contents(path: &Path) -> (Vec<(String, u32, u64, u64, Vec<u8>)>, Vec<String>) {
+    /// (topic, sequence, log time, publish time, bytes).
+    type Message = (String, u32, u64, u64, Vec<u8>);
+
+    fn contents(path: &Path) -> (Vec<Message>, Vec<String>) {
         let bytes = std::fs::read(path).unwrap();
         let messages = mcap::MessageStream::new(&bytes)
             .unwrap()

@@ -12,7 +12,7 @@ MSG: builtin_interfaces/Time\nint32 sec\nuint32 nanosec\n";
 
 fn align(out: &mut Vec<u8>, to: usize) {
     // CDR aligns relative to the start of the payload, after the 4-byte header.
-    while (out.len() - 4) % to != 0 {
+    while !(out.len() - 4).is_multiple_of(to) {
         out.push(0);
     }
 }

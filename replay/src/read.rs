@@ -113,13 +113,13 @@ pub fn parse(path: &Path, bytes: Vec<u8>) -> Result<Recording, ReadError> {
             return;
         }
         let decoded = match message.channel.topic.as_str() {
-            t if t == Measurement::TOPIC => decode(&name, &message, measurements.len()).map(|m| {
+            t if t == Measurement::TOPIC => decode(&name, message, measurements.len()).map(|m| {
                 measurements.push(m);
                 measurement_log_times.push(message.log_time);
             }),
-            t if t == Truth::TOPIC => decode(&name, &message, truths.len()).map(|t| truths.push(t)),
+            t if t == Truth::TOPIC => decode(&name, message, truths.len()).map(|t| truths.push(t)),
             t if t == Estimate::TOPIC => {
-                decode(&name, &message, estimates.len()).map(|e| estimates.push(e))
+                decode(&name, message, estimates.len()).map(|e| estimates.push(e))
             }
             _ => Ok(()),
         };

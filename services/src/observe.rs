@@ -131,7 +131,7 @@ impl Attribution {
             .filter(|(t, _)| now.duration_since(*t) <= STEAL_WINDOW)
             .map(|(_, s)| *s);
         let first = window.next();
-        let last = window.last();
+        let last = window.next_back();
         matches!((first, last), (Some(a), Some(b)) if b > a)
     }
 

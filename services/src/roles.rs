@@ -117,7 +117,7 @@ fn wait_for_peers(stack: &Stack, observers: usize) -> Result<()> {
     loop {
         // Observers (the launcher, the recorder) read every channel.
         let ready = stack.peers::<Measurement>()?.1 >= 2 + o
-            && stack.peers::<Truth>()?.1 >= 1 + o
+            && stack.peers::<Truth>()?.1 > o
             && at_least(stack.peers::<Estimate>()?, (1, 1 + o))
             && at_least(stack.peers::<Command>()?, (1, 1 + o))
             && stack.peers::<Timing>()?.1 >= o
@@ -493,7 +493,7 @@ pub fn estimator(args: &ServiceArgs) -> Result<()> {
         let woke = wake_me.wait_for(spin(args), IDLE, measurement_waiting)?;
         // In lockstep a wake-up comes every tick: look at the flag now and then regardless.
         loops = loops.wrapping_add(1);
-        if (!woke || loops % 64 == 0) && stack.termination_requested() {
+        if (!woke || loops.is_multiple_of(64)) && stack.termination_requested() {
             return Err(Terminated.into());
         }
     }
@@ -634,7 +634,9 @@ pub fn controller(args: &ServiceArgs) -> Result<()> {
             estimate_waiting,
         )?;
         loops = loops.wrapping_add(1);
-        if ((!woke && wait_until.is_none()) || loops % 64 == 0) && stack.termination_requested() {
+        if ((!woke && wait_until.is_none()) || loops.is_multiple_of(64))
+            && stack.termination_requested()
+        {
             return Err(Terminated.into());
         }
     }

@@ -67,16 +67,22 @@ impl EstimatorConfig {
             noise_adaptation: detects.then_some(NoiseAdaptation::DEFAULT),
             ..RlsConfig::default()
         };
-        let mut learned = LearnedConfig::default();
-        learned.constant_sigma = match variant {
-            VariantCode::MlpS => Some(LearnedConfig::MLP_S_SIGMA),
-            VariantCode::MlpCl | VariantCode::Fuse => Some(LearnedConfig::MLP_CL_SIGMA),
-            _ => None,
+        let closed_loop_net = matches!(variant, VariantCode::MlpCl | VariantCode::Fuse);
+        let defaults = LearnedConfig::default();
+        let learned = LearnedConfig {
+            constant_sigma: match variant {
+                VariantCode::MlpS => Some(LearnedConfig::MLP_S_SIGMA),
+                _ if closed_loop_net => Some(LearnedConfig::MLP_CL_SIGMA),
+                _ => None,
+            },
+            warm_up_ticks: if closed_loop_net {
+                0
+            } else {
+                defaults.warm_up_ticks
+            },
+            hold_when_locked: closed_loop_net,
+            ..defaults
         };
-        if matches!(variant, VariantCode::MlpCl | VariantCode::Fuse) {
-            learned.warm_up_ticks = 0;
-            learned.hold_when_locked = true;
-        }
         Self {
             variant,
             inverse_model: InverseModelConfig::default(),

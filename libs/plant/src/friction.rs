@@ -159,6 +159,20 @@ pub fn numeric_argmax(f: impl Fn(f64) -> f64, lo: f64, hi: f64) -> Optimum {
     }
 }
 
+/// The largest constant brake torque under which the wheel settles at a stable slip rather than
+/// locking: in quasi-steady braking (λ̇ = 0) the wheel needs T = μ(λ) F_z (r + J (1 − λ) / (M r)),
+/// and the peak of that over λ is the limit.
+pub fn max_steady_torque_nm(vehicle: &crate::Vehicle, friction: &Friction) -> f64 {
+    let torque = |slip: f64| {
+        friction.mu(slip)
+            * vehicle.normal_force_n
+            * (vehicle.wheel_radius_m
+                + vehicle.wheel_inertia_kgm2 * (1.0 - slip)
+                    / (vehicle.mass_kg * vehicle.wheel_radius_m))
+    };
+    numeric_argmax(torque, 0.0, 1.0).friction
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -281,18 +295,4 @@ mod tests {
         .validated()
         .is_err());
     }
-}
-
-/// The largest constant brake torque under which the wheel settles at a stable slip rather than
-/// locking: in quasi-steady braking (λ̇ = 0) the wheel needs T = μ(λ) F_z (r + J (1 − λ) / (M r)),
-/// and the peak of that over λ is the limit.
-pub fn max_steady_torque_nm(vehicle: &crate::Vehicle, friction: &Friction) -> f64 {
-    let torque = |slip: f64| {
-        friction.mu(slip)
-            * vehicle.normal_force_n
-            * (vehicle.wheel_radius_m
-                + vehicle.wheel_inertia_kgm2 * (1.0 - slip)
-                    / (vehicle.mass_kg * vehicle.wheel_radius_m))
-    };
-    numeric_argmax(torque, 0.0, 1.0).friction
 }

@@ -142,7 +142,7 @@ pub fn run_all(spec: &Spec, runner: &Runner, indices: &[u64]) -> Result<Vec<Row>
                 let rows = runner.run(spec, run, &variants);
                 bar.inc(1);
                 let n = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
-                if bar.is_hidden() && (n % tenth == 0 || n == indices.len()) {
+                if bar.is_hidden() && (n.is_multiple_of(tenth) || n == indices.len()) {
                     eprintln!("sweep {}: {n}/{} runs", spec.name, indices.len());
                 }
                 rows

@@ -93,7 +93,7 @@ fn windows_of_run(config: &RunConfig, collect: &Collect) -> Result<Windows, Stri
         let usable = e.slip.is_finite() && e.friction.is_finite();
         if usable && line.offer(e.tick, e.slip as f32, e.friction as f32) {
             samples += 1;
-            if samples % collect.keep_every == 0 && record.truth.optimal_slip.is_finite() {
+            if samples.is_multiple_of(collect.keep_every) && record.truth.optimal_slip.is_finite() {
                 out.inputs.extend_from_slice(line.window());
                 out.targets.push(record.truth.optimal_slip as f32);
                 out.curve.push(0);

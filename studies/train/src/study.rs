@@ -31,7 +31,7 @@ fn epoch_progress(name: &str, epochs: usize) -> (ProgressBar, impl FnMut(&EpochR
             "loss {:.2e} val RMSE {:.4}",
             r.loss, r.validation_rmse
         ));
-        if handle.is_hidden() && (r.epoch % 10 == 0 || r.epoch == r.epochs) {
+        if handle.is_hidden() && (r.epoch.is_multiple_of(10) || r.epoch == r.epochs) {
             eprintln!(
                 "{name}: epoch {}/{} loss {:.3e} validation RMSE {:.4} ({:.0} s)",
                 r.epoch, r.epochs, r.loss, r.validation_rmse, r.elapsed_s

@@ -226,7 +226,10 @@ mod tests {
     use std::collections::HashMap;
 
     /// The shipped network's tensors as (name, dtype, shape, bytes), to be spoiled one way.
-    fn shipped(kind: NetworkKind) -> (Vec<(String, Dtype, Vec<usize>, Vec<u8>)>, String) {
+    /// (name, dtype, shape, bytes).
+    type Tensor = (String, Dtype, Vec<usize>, Vec<u8>);
+
+    fn shipped(kind: NetworkKind) -> (Vec<Tensor>, String) {
         let t = SafeTensors::deserialize(kind.shipped()).unwrap();
         let mut out: Vec<_> = t
             .tensors()

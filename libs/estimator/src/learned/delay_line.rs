@@ -19,7 +19,7 @@ impl DelayLine {
     /// Returns whether it was taken.
     #[inline]
     pub fn offer(&mut self, tick: u64, slip: f32, friction: f32) -> bool {
-        if tick % self.every_ticks != 0 {
+        if !tick.is_multiple_of(self.every_ticks) {
             return false;
         }
         let n = self.window.len();

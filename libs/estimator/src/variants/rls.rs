@@ -247,7 +247,8 @@ impl Rls {
     fn peak_sigma(&self) -> f64 {
         let x = self.optimal_slip;
         let (_, d2) = derivatives(&self.theta, x);
-        if !(d2 < 0.0) || x <= 0.0 || x >= 1.0 {
+        // Written so that a NaN curvature also refuses.
+        if d2.is_nan() || d2 >= 0.0 || x <= 0.0 || x >= 1.0 {
             return f64::NAN;
         }
         let dfdtheta = Vector5::new(
