@@ -634,9 +634,8 @@ pub fn controller(args: &ServiceArgs) -> Result<()> {
             estimate_waiting,
         )?;
         loops = loops.wrapping_add(1);
-        if ((!woke && wait_until.is_none()) || loops.is_multiple_of(64))
-            && stack.termination_requested()
-        {
+        let idle = !woke && wait_until.is_none();
+        if (idle || loops.is_multiple_of(64)) && stack.termination_requested() {
             return Err(Terminated.into());
         }
     }
