@@ -8,7 +8,9 @@ It reads a safetensors file in the layout of docs/learning.md#model-files (what
 fc1, fc2, fc3: 100 → 250 → 250 → 1, ReLU) — `models/mlp-cl.safetensors` by default — and feeds
 it the window the stack's learned variants see: the newest 50 (λ̂, μ̂) pairs, one every 5
 ticks, newest first, interleaved `[λ1, μ1, λ2, μ2, …]` (docs/estimators.md#learned-variants).
-The output is clipped to [0.001, 1] and passed through the run's output filter. No PyTorch is
+The output is clipped to [0.001, 1] and passed through the run's output filter. Where the run's
+settings hold the answer through a locked wheel (`hold_when_locked`, on for `mlp-cl`), the
+network is not run while a pair of the window has λ̂ ≥ 0.9. No PyTorch is
 needed; numpy sums in another order than the stack's kernels, so it follows `mlp-cl` closely
 but not bit for bit.
 """
@@ -26,6 +28,7 @@ from slipstream_tools.stack import Estimator, main_of
 TAPS = 50
 EVERY_TICKS = 5
 OUTPUT_RANGE = (0.001, 1.0)
+LOCKED_SLIP = 0.9
 SHIPPED = os.path.join(os.path.dirname(__file__), "..", "..", "models", "mlp-cl.safetensors")
 
 
@@ -46,8 +49,10 @@ class Mlp(Estimator):
         self.output = LowPass(tau) if tau is not None else None
         self.answer = math.nan
         # The σ the labelled variant offers (mlp-cl's constant), if it has one.
-        sigma = run.estimator_config.get("learned", {}).get("constant_sigma")
+        learned = run.estimator_config.get("learned", {})
+        sigma = learned.get("constant_sigma")
         self.sigma = math.nan if sigma is None else sigma
+        self.hold_when_locked = bool(learned.get("hold_when_locked", False))
 
     def forward(self, x):
         for i, (weight, bias) in enumerate(self.layers):
@@ -62,7 +67,10 @@ class Mlp(Estimator):
         if usable and measurement.tick % EVERY_TICKS == 0:
             self.window[2:] = self.window[:-2].copy()
             self.window[0], self.window[1] = pair.slip, pair.friction
-            self.answer = min(max(self.forward(self.window), OUTPUT_RANGE[0]), OUTPUT_RANGE[1])
+            # The slips as the stack compares them: each f32 widened to f64.
+            held = self.hold_when_locked and bool(np.any(self.window[0::2].astype(np.float64) >= LOCKED_SLIP))
+            if not held:
+                self.answer = min(max(self.forward(self.window), OUTPUT_RANGE[0]), OUTPUT_RANGE[1])
         if not math.isfinite(self.answer):
             return None  # no pair yet: the controller holds its fallback set point
         optimal = self.output.update(self.answer) if self.output is not None else self.answer
