@@ -19,7 +19,10 @@ fn card_dataset(card: &serde_json::Value) -> (u64, slipstream_train::Dataset) {
     let seed = card["seed"].as_u64().unwrap();
     let dataset = DatasetConfig {
         seed,
-        shuffle_window: serde_json::from_value(card["dataset"]["shuffle_window"].clone())
+        // Absent means the paper's live order; anything else must be a known value.
+        shuffle_window: card["dataset"]
+            .get("shuffle_window")
+            .map(|v| serde_json::from_value(v.clone()).expect("card: dataset.shuffle_window"))
             .unwrap_or_default(),
         ..DatasetConfig::default()
     }

@@ -107,15 +107,17 @@ pub fn children_of(pid: u32) -> Vec<(u32, String)> {
         .collect()
 }
 
+/// The program names of the stack's three loop processes.
+const SERVICES: [&str; 3] = [
+    "slipstream-plant",
+    "slipstream-estimator",
+    "slipstream-controller",
+];
+
 pub fn service_processes() -> Vec<(u32, String)> {
-    let services = [
-        "slipstream-plant",
-        "slipstream-estimator",
-        "slipstream-controller",
-    ];
     processes()
         .into_iter()
-        .filter(|(_, _, n)| services.contains(&n.as_str()))
+        .filter(|(_, _, n)| SERVICES.contains(&n.as_str()))
         .map(|(p, _, n)| (p, n))
         .collect()
 }
@@ -145,15 +147,7 @@ pub fn wait_for_services(child: &Child) -> Vec<(u32, String)> {
         let kids = children_of(child.id());
         // A child caught between fork and exec still shows the launcher's name, or part of
         // it ("slipst" has been seen): wait until every child has a service's name.
-        let named = |name: &str| {
-            [
-                "slipstream-recorder",
-                "slipstream-plant",
-                "slipstream-estimator",
-                "slipstream-controller",
-            ]
-            .contains(&name)
-        };
+        let named = |name: &str| name == "slipstream-recorder" || SERVICES.contains(&name);
         if kids.len() == 4 && kids.iter().all(|(_, name)| named(name)) {
             return kids;
         }

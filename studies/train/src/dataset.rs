@@ -39,7 +39,7 @@ pub struct DatasetConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum WindowShuffle {
-    /// The live order, oldest pair first (the paper's).
+    /// The live order, newest pair first (the paper's).
     #[default]
     Off,
     /// Every window's pairs in a random order of its own (the authors' `--shuffleWindow`).

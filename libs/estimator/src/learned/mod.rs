@@ -180,7 +180,6 @@ impl Learned {
         &self.config
     }
 
-    /// Runs the network on the current window.
     /// Whether the answer is held: the setting is on and a pair of the window is a locking
     /// wheel's.
     fn held(&self) -> bool {
@@ -192,6 +191,7 @@ impl Learned {
                 .any(|pair| f64::from(pair[0]) >= LOCKED_SLIP)
     }
 
+    /// Runs the network on the current window.
     fn evaluate(&mut self) -> RawEstimate {
         let (lo, hi) = OUTPUT_RANGE;
         self.window.copy_from_slice(self.delay.window());
