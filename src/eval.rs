@@ -12,8 +12,9 @@ pub struct EvalArgs {
     /// Scenarios, comma separated (default: the whole suite of `slipstream scenarios`).
     #[arg(long, value_delimiter = ',')]
     scenarios: Vec<String>,
-    /// Variants, comma separated (default: gt,oracle,fixed,rls,rls-cd,mlp-s,mlp-d,kal,mlp-cl,fuse
-    /// in closed loop, rls,rls-cd,mlp-s,mlp-d,kal,mlp-cl,fuse in open loop).
+    /// Variants, comma separated (default: gt,oracle,fixed,rls,rls-cd,mlp-s,mlp-d,kal,mlp-cl,fuse,
+    /// esc in closed loop, rls,rls-cd,mlp-s,mlp-d,kal,mlp-cl,fuse in open loop, where the
+    /// set point is not tracked and `esc`'s dither excites nothing).
     #[arg(long, value_enum, value_delimiter = ',')]
     estimators: Vec<VariantCode>,
     /// Where the recordings, report.json, report.md and plots/ go.

@@ -47,6 +47,10 @@ fn replaying_the_recorded_variant_reproduces_its_estimates_and_rmse() {
             "dws-fuse.mcap",
             vec!["--scenario", "dws", "--estimator", "fuse"],
         ),
+        (
+            "wsw-esc.mcap",
+            vec!["--scenario", "wsw", "--estimator", "esc"],
+        ),
     ] {
         let live = record(&cwd, file, &args);
         let estimator = live["estimator"].as_str().unwrap().to_owned();

@@ -42,6 +42,7 @@ fn lockstep_run_equals_sim_bit_for_bit() {
         ("dws", "kal"),
         ("sws", "kal"),
         ("sds", "fuse"),
+        ("dsw", "esc"),
     ] {
         let (run_trace, sim_trace) = (
             temp(&format!("run-{scenario}-{estimator}.csv")),

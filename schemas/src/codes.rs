@@ -136,6 +136,8 @@ code_enum! {
         Oracle = 9, "oracle",
         /// `rls-cd` and `mlp-cl` fed the same pairs, their answers weighed by their variances.
         Fuse = 10, "fuse",
+        /// Extremum seeking: a dithered set point climbing the measured friction's slope.
+        Esc = 11, "esc",
     }
 }
 
@@ -193,7 +195,7 @@ mod tests {
         let err = VariantCode::from_name("lstm").unwrap_err();
         assert_eq!(
             err.to_string(),
-            "unknown estimator variant `lstm`; valid: gt, fixed, rls, mlp-s, mlp-d, kal, rls-cd, mlp-cl, oracle, fuse"
+            "unknown estimator variant `lstm`; valid: gt, fixed, rls, mlp-s, mlp-d, kal, rls-cd, mlp-cl, oracle, fuse, esc"
         );
         assert!(SurfaceCode::from_code(99).is_err());
     }

@@ -2,7 +2,7 @@
 
 use crate::learned::{self, Learned, LearnedConfig, ModelError, NetworkKind};
 use crate::variants::{
-    ChangeDetection, FixedSetPoint, FuseConfig, Fused, GroundTruth, NoiseAdaptation,
+    ChangeDetection, EscConfig, ExtremumSeeking, FixedSetPoint, FuseConfig, Fused, GroundTruth, NoiseAdaptation,
     OptimalSlipEstimator, Rls, RlsConfig,
 };
 use crate::{Estimator, InverseModelConfig};
@@ -21,6 +21,8 @@ pub struct EstimatorConfig {
     pub learned: LearnedConfig,
     /// Settings of `fuse` (its parts take `rls` and `learned`).
     pub fuse: FuseConfig,
+    /// Settings of `esc`.
+    pub esc: EscConfig,
     /// Time constant of the output low-pass 1 / (τ s + 1); `None` leaves the output unfiltered.
     pub output_filter_tau_s: Option<f64>,
 }
@@ -37,6 +39,8 @@ pub enum BuildError {
     FilterTau(f64),
     #[error("fuse: {0}")]
     Fuse(String),
+    #[error("esc: {0}")]
+    Esc(String),
     #[error(transparent)]
     Model(#[from] ModelError),
 }
@@ -90,6 +94,7 @@ impl EstimatorConfig {
             rls,
             learned,
             fuse: FuseConfig::DEFAULT,
+            esc: EscConfig::DEFAULT,
             output_filter_tau_s: filtered.then_some(Self::OUTPUT_FILTER_TAU_S),
         }
     }
@@ -113,6 +118,11 @@ impl EstimatorConfig {
         }
         if self.variant == VariantCode::Fixed && !(self.fixed_slip > 0.0 && self.fixed_slip < 1.0) {
             return Err(BuildError::FixedSlip(self.fixed_slip));
+        }
+        if self.variant == VariantCode::Esc {
+            if let Some(problem) = self.esc.problem() {
+                return Err(BuildError::Esc(problem));
+            }
         }
         if self.variant == VariantCode::Fuse {
             if let Some(problem) = self.fuse.probe.problem() {
@@ -157,6 +167,7 @@ impl EstimatorConfig {
             VariantCode::MlpS | VariantCode::MlpD | VariantCode::Kal | VariantCode::MlpCl => {
                 Box::new(self.learned()?)
             }
+            VariantCode::Esc => Box::new(ExtremumSeeking::new(self.esc)),
             VariantCode::Fuse => Box::new(Fused::new(
                 Box::new(Rls::new(self.rls)),
                 Box::new(self.learned()?),

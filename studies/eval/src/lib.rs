@@ -120,7 +120,9 @@ pub struct Comparison {
 pub fn default_variants(loop_mode: LoopMode) -> Vec<VariantCode> {
     use VariantCode::*;
     match loop_mode {
-        LoopMode::Closed => vec![Gt, Oracle, Fixed, Rls, RlsCd, MlpS, MlpD, Kal, MlpCl, Fuse],
+        LoopMode::Closed => vec![
+            Gt, Oracle, Fixed, Rls, RlsCd, MlpS, MlpD, Kal, MlpCl, Fuse, Esc,
+        ],
         LoopMode::Open => vec![Rls, RlsCd, MlpS, MlpD, Kal, MlpCl, Fuse],
     }
 }

@@ -1,10 +1,12 @@
 //! The estimator interface and its variants (docs/estimators.md#interface-and-variants).
 
+mod esc;
 mod fixed;
 mod fused;
 mod gt;
 mod rls;
 
+pub use esc::{EscConfig, ExtremumSeeking};
 pub use fixed::FixedSetPoint;
 pub use fused::{fuse, FuseConfig, Fused, Probe};
 pub use gt::GroundTruth;
