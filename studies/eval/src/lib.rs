@@ -474,6 +474,11 @@ fn comparisons(rows: &[EvalRow], scenarios: &[String], loop_mode: LoopMode) -> V
             let (r, g) = (row(rows, s, Fuse.name())?, row(rows, s, Gt.name())?);
             Some(r.stop_distance_m <= 1.02 * g.stop_distance_m)
         });
+        // The model-free baseline against the fixed-slip practice it would replace.
+        claim("esc (model-free) stops shorter than fixed", n, &|s| {
+            let (e, f) = (row(rows, s, Esc.name())?, row(rows, s, Fixed.name())?);
+            Some(e.stop_distance_m < f.stop_distance_m)
+        });
     }
     out
 }
