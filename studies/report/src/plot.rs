@@ -44,7 +44,8 @@ fn colour(i: usize) -> RGBColor {
         RGBColor(127, 127, 127),
         RGBColor(188, 189, 34),
         RGBColor(23, 190, 207),
-        RGBColor(0, 0, 0),
+        // Not black: black is the truth λ*.
+        RGBColor(0, 110, 80),
         RGBColor(0, 0, 128),
     ];
     PALETTE[i % PALETTE.len()]
