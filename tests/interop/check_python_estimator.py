@@ -2,7 +2,7 @@
 
 - the `fixed` example, in lockstep, brakes exactly as `slipstream sim --estimator fixed`;
 - the numpy `rls` example gives every estimate of `dws` within 1e-9 of the stack's own `rls`,
-  and brakes as it does; the network example (the shipped mlp-cl file, numpy forward pass)
+  and brakes as it does; the `esc` example equals the stack's `esc` on every estimate; the network example (the shipped mlp-cl file, numpy forward pass)
   brakes as `mlp-cl` to 0.1 %;
 - the recording's manifest names the command; the package replays a recording through the
   Python `rls` with the RMSE that `slipstream replay` gives for `rls`;
@@ -123,6 +123,18 @@ if ours.returncode == 0 and theirs.returncode == 0:
     check("Python replay gives replay's RMSE row", abs(mine["rmse"] - row["rmse"]) <= 1e-9, (mine, row))
     check("over the same ticks", mine["ticks"] == row["ticks"], (mine["ticks"], row["ticks"]))
 
+
+# 3a. esc, a dithered set point: the same arithmetic in plain floats, so bit for bit.
+ours = run("run", "--scenario", "dws", "--estimator", "esc", "--out", f"{out_dir}/rust-esc.mcap", "--json")
+theirs = run("run", "--scenario", "dws", "--estimator", "esc", "--estimator-cmd", example("esc.py"),
+             "--out", f"{out_dir}/py-esc.mcap", "--json")
+check("the Python esc runs in the stack", theirs.returncode == 0, theirs.stderr[-2000:])
+if ours.returncode == 0 and theirs.returncode == 0:
+    a, b = estimates(f"{out_dir}/rust-esc.mcap"), estimates(f"{out_dir}/py-esc.mcap")
+    differ = [x.tick for x, y in zip(a, b) if (x.optimal_slip, x.sigma) != (y.optimal_slip, y.sigma)]
+    check("Python esc equals ours on every estimate of dws", len(a) == len(b) > 1000 and not differ,
+          (len(a), len(b), differ[:5]))
+    same_braking("Python esc brakes as ours", json.loads(theirs.stdout), json.loads(ours.stdout))
 
 # 3b. A PyTorch-style network (the shipped mlp-cl file, numpy forward pass): not the stack's
 # summation order, so close to mlp-cl rather than equal.
