@@ -15,8 +15,8 @@ use slipstream_schemas::VariantCode;
 /// both. The centre moves by at most `rate_per_s` a second, in proportion
 /// to slope / (|slope| + `slope_scale`), so that the steep rise before a peak and the gentle
 /// fall past a snowy one both move it at a useful speed. A locking wheel's pairs say the set
-/// point is more than the runway holds: they step the centre down at the full rate and are not
-/// regressed.
+/// point is more than the runway holds: they step the centre down at the full rate, and the
+/// echoes start again once the wheel turns.
 #[derive(Debug, Clone)]
 pub struct ExtremumSeeking {
     config: EscConfig,
@@ -127,7 +127,7 @@ impl ExtremumSeeking {
         self.centre
     }
 
-    /// The regressed slope dμ/dλ about the centre; 0 while the dither has not yet shown one.
+    /// The measured slope dμ/dλ about the centre; 0 while the dither has not yet shown one.
     pub fn slope(&self) -> f64 {
         // The two echoes share the slip loop's lag, so the ratio of the phasors is the slope
         // whatever that lag: Re(F / S) = Re(F · S̄) / |S|².
@@ -187,7 +187,7 @@ impl OptimalSlipEstimator for ExtremumSeeking {
         let usable = input.valid && input.slip.is_finite() && input.friction.is_finite();
         if usable && input.slip >= LOCKED_SLIP {
             self.centre -= self.config.rate_per_s * DT_S;
-            // The lock's pairs would swamp the regression: start it again once the wheel turns.
+            // The lock's pairs would swamp the echoes: start them again once the wheel turns.
             self.previous = None;
             self.high_passed = (0.0, 0.0);
             self.slip_echo = (0.0, 0.0);
