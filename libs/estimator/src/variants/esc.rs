@@ -41,7 +41,7 @@ pub struct EscConfig {
     pub period_ticks: u64,
     /// Time constant of the high-pass filters that take the dither's echo out of λ̂ and μ̂.
     pub high_pass_tau_s: f64,
-    /// Memory of the slope's regression.
+    /// Memory of the echoes' demodulation (a forgotten mean of about this many ticks).
     pub memory_ticks: f64,
     /// Fastest speed of the centre.
     pub rate_per_s: f64,
