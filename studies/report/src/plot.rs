@@ -3,7 +3,7 @@
 use anyhow::{anyhow, Result};
 use plotters::coord::CoordTranslate;
 use plotters::prelude::*;
-use slipstream_schemas::Estimate;
+use slipstream_schemas::{Estimate, VariantCode};
 use std::path::Path;
 
 /// Points drawn per line at most; longer series are thinned evenly.
@@ -30,25 +30,29 @@ impl<'a> Line<'a> {
     }
 }
 
-/// A colour per series, the same for a variant in every figure when series come in the same
-/// order.
-fn colour(i: usize) -> RGBColor {
-    const PALETTE: [RGBColor; 12] = [
-        RGBColor(31, 119, 180),
-        RGBColor(255, 127, 14),
-        RGBColor(44, 160, 44),
-        RGBColor(214, 39, 40),
-        RGBColor(148, 103, 189),
-        RGBColor(140, 86, 75),
-        RGBColor(227, 119, 194),
-        RGBColor(127, 127, 127),
-        RGBColor(188, 189, 34),
-        RGBColor(23, 190, 207),
-        // Not black: black is the truth λ*.
-        RGBColor(0, 110, 80),
-        RGBColor(0, 0, 128),
-    ];
-    PALETTE[i % PALETTE.len()]
+const PALETTE: [RGBColor; 12] = [
+    RGBColor(31, 119, 180),
+    RGBColor(255, 127, 14),
+    RGBColor(44, 160, 44),
+    RGBColor(214, 39, 40),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+    RGBColor(127, 127, 127),
+    RGBColor(188, 189, 34),
+    RGBColor(23, 190, 207),
+    // Not black: black is the truth λ*.
+    RGBColor(0, 110, 80),
+    RGBColor(0, 0, 128),
+];
+
+/// The colour of series `i`, named `name`: a variant's own (by its code), the same in every
+/// figure whichever variants a figure shows; any other series by its place.
+fn colour(name: &str, i: usize) -> RGBColor {
+    match VariantCode::from_name(name) {
+        Ok(v) => PALETTE[(v.code() as usize).saturating_sub(1) % PALETTE.len()],
+        Err(_) => PALETTE[i % PALETTE.len()],
+    }
 }
 
 fn finite_points(t: &[f64], y: &[f64]) -> Vec<(f64, f64)> {
@@ -143,7 +147,7 @@ fn draw_estimates(
         .draw()
         .map_err(plot_error)?;
     for (i, line) in lines.iter().enumerate() {
-        let c = colour(i);
+        let c = colour(line.name, i);
         chart
             .draw_series(LineSeries::new(
                 finite_points(&line.t_s, &line.optimal_slip),
@@ -194,7 +198,7 @@ fn draw_sigmas(area: &Area<'_>, t_end: f64, lines: &[Line<'_>]) -> Result<()> {
         .draw()
         .map_err(plot_error)?;
     for (i, line) in &with_sigma {
-        let c = colour(*i);
+        let c = colour(line.name, *i);
         chart
             .draw_series(LineSeries::new(
                 finite_points(&line.t_s, &line.sigma),
@@ -253,7 +257,7 @@ pub fn cumulative(
             .step_by(step)
             .map(|(k, x)| (*x, (k + 1) as f64 / n))
             .collect();
-        let c = colour(i);
+        let c = colour(name, i);
         chart
             .draw_series(LineSeries::new(points, c.stroke_width(2)))
             .map_err(plot_error)?
@@ -305,7 +309,7 @@ pub fn grouped_bars(
         .map_err(plot_error)?;
     let width = 0.8 / n as f64;
     for (j, (name, values)) in series.iter().enumerate() {
-        let c = colour(j);
+        let c = colour(name, j);
         chart
             .draw_series(
                 values
@@ -389,7 +393,7 @@ pub fn windows(
             .draw()
             .map_err(plot_error)?;
         let step = p.points.len().div_ceil(MAX_POINTS).max(1);
-        let c = colour(i);
+        let c = colour(p.name, i);
         chart
             .draw_series(
                 p.points
@@ -417,4 +421,27 @@ pub fn windows(
     }
     root.present().map_err(plot_error)?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_variant_keeps_its_colour_and_no_two_variants_share_one() {
+        assert_eq!(colour("kal", 0), colour("kal", 7));
+        let colours: Vec<RGBColor> = VariantCode::ALL
+            .iter()
+            .enumerate()
+            .map(|(i, v)| colour(v.name(), i))
+            .collect();
+        for (i, a) in colours.iter().enumerate() {
+            assert_ne!(*a, BLACK, "{}: black is the truth", VariantCode::ALL[i]);
+            for b in &colours[i + 1..] {
+                assert_ne!(a, b);
+            }
+        }
+        // Anything else by its place.
+        assert_eq!(colour("ratio", 2), PALETTE[2]);
+    }
 }
