@@ -2,8 +2,8 @@
 
 use crate::learned::{self, Learned, LearnedConfig, ModelError, NetworkKind};
 use crate::variants::{
-    ChangeDetection, EscConfig, ExtremumSeeking, FixedSetPoint, FuseConfig, Fused, GroundTruth, NoiseAdaptation,
-    OptimalSlipEstimator, Rls, RlsConfig,
+    ChangeDetection, EscConfig, ExtremumSeeking, FixedSetPoint, FuseConfig, Fused, GroundTruth,
+    NoiseAdaptation, OptimalSlipEstimator, Rls, RlsConfig,
 };
 use crate::{Estimator, InverseModelConfig};
 use slipstream_schemas::VariantCode;

@@ -84,7 +84,10 @@ impl EscConfig {
                 self.initial_slip, self.min_slip, self.max_slip
             ))
         } else if !(self.amplitude.is_finite() && (0.0..0.2).contains(&self.amplitude)) {
-            Some(format!("dither amplitude {} must be in [0, 0.2)", self.amplitude))
+            Some(format!(
+                "dither amplitude {} must be in [0, 0.2)",
+                self.amplitude
+            ))
         } else if self.period_ticks < 4 {
             Some(format!(
                 "dither period {} ticks must be at least 4",
@@ -197,7 +200,9 @@ impl OptimalSlipEstimator for ExtremumSeeking {
         } else {
             self.previous = None;
         }
-        self.centre = self.centre.clamp(self.config.min_slip, self.config.max_slip);
+        self.centre = self
+            .centre
+            .clamp(self.config.min_slip, self.config.max_slip);
         RawEstimate {
             optimal_slip: self.centre + self.dither(input.tick),
             sigma: self.config.sigma,
@@ -245,7 +250,11 @@ mod tests {
 
     #[test]
     fn the_centre_climbs_to_the_peak_from_either_side() {
-        for surface in [SurfaceCode::DryAsphalt, SurfaceCode::WetAsphalt, SurfaceCode::Snow] {
+        for surface in [
+            SurfaceCode::DryAsphalt,
+            SurfaceCode::WetAsphalt,
+            SurfaceCode::Snow,
+        ] {
             let optimum = Friction::of_surface(surface).unwrap().optimum().slip;
             for from in [0.03, 0.3] {
                 // Past a snowy peak the friction falls by only 0.06 per unit of slip: the
@@ -281,7 +290,10 @@ mod tests {
     fn the_answer_is_deterministic_and_reset_restarts_it() {
         let run = |esc: &mut ExtremumSeeking| {
             (0..300)
-                .map(|t| esc.estimate(&input(t, 0.05 + 1e-4 * t as f64, 0.5)).optimal_slip)
+                .map(|t| {
+                    esc.estimate(&input(t, 0.05 + 1e-4 * t as f64, 0.5))
+                        .optimal_slip
+                })
                 .collect::<Vec<_>>()
         };
         let mut esc = ExtremumSeeking::new(EscConfig::DEFAULT);
