@@ -95,13 +95,21 @@ if out.returncode == 0:
     check("the manifest names the command", meta.get("estimator_cmd") == example("fixed.py"), meta.get("estimator_cmd"))
     check("the manifest's command line repeats it", "--estimator-cmd" in meta.get("command_line", ""), meta.get("command_line"))
 
+def side_by_side(variant):
+    """`dws` recorded with the stack's `variant` and with its Python example: (ours, theirs, our
+    estimates, theirs), the estimates None unless both runs succeeded."""
+    ours = run("run", "--scenario", "dws", "--estimator", variant, "--out", f"{out_dir}/rust-{variant}.mcap", "--json")
+    theirs = run("run", "--scenario", "dws", "--estimator", variant, "--estimator-cmd", example(f"{variant}.py"),
+                 "--out", f"{out_dir}/py-{variant}.mcap", "--json")
+    check(f"the Python {variant} runs in the stack", theirs.returncode == 0, theirs.stderr[-2000:])
+    if ours.returncode != 0 or theirs.returncode != 0:
+        return ours, theirs, None, None
+    return ours, theirs, estimates(f"{out_dir}/rust-{variant}.mcap"), estimates(f"{out_dir}/py-{variant}.mcap")
+
+
 # 2. rls in numpy against the stack's own rls, estimate by estimate.
-ours = run("run", "--scenario", "dws", "--estimator", "rls", "--out", f"{out_dir}/rust-rls.mcap", "--json")
-theirs = run("run", "--scenario", "dws", "--estimator", "rls", "--estimator-cmd", example("rls.py"),
-             "--out", f"{out_dir}/py-rls.mcap", "--json")
-check("the Python rls runs in the stack", theirs.returncode == 0, theirs.stderr[-2000:])
-if ours.returncode == 0 and theirs.returncode == 0:
-    a, b = estimates(f"{out_dir}/rust-rls.mcap"), estimates(f"{out_dir}/py-rls.mcap")
+ours, theirs, a, b = side_by_side("rls")
+if a is not None:
     check("one estimate a tick from both", len(a) == len(b) and len(a) > 1000, (len(a), len(b)))
     worst = max(abs(x.optimal_slip - y.optimal_slip) for x, y in zip(a, b))
     worst_sigma = max(abs(x.sigma - y.sigma) for x, y in zip(a, b)
@@ -125,12 +133,8 @@ if ours.returncode == 0 and theirs.returncode == 0:
 
 
 # 3a. esc, a dithered set point: the same arithmetic in plain floats, so bit for bit.
-ours = run("run", "--scenario", "dws", "--estimator", "esc", "--out", f"{out_dir}/rust-esc.mcap", "--json")
-theirs = run("run", "--scenario", "dws", "--estimator", "esc", "--estimator-cmd", example("esc.py"),
-             "--out", f"{out_dir}/py-esc.mcap", "--json")
-check("the Python esc runs in the stack", theirs.returncode == 0, theirs.stderr[-2000:])
-if ours.returncode == 0 and theirs.returncode == 0:
-    a, b = estimates(f"{out_dir}/rust-esc.mcap"), estimates(f"{out_dir}/py-esc.mcap")
+ours, theirs, a, b = side_by_side("esc")
+if a is not None:
     differ = [x.tick for x, y in zip(a, b) if (x.optimal_slip, x.sigma) != (y.optimal_slip, y.sigma)]
     check("Python esc equals ours on every estimate of dws", len(a) == len(b) > 1000 and not differ,
           (len(a), len(b), differ[:5]))

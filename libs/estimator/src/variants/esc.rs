@@ -1,5 +1,5 @@
 use super::{EstimatorInput, OptimalSlipEstimator, RawEstimate, LOCKED_SLIP};
-use slipstream_schemas::VariantCode;
+use slipstream_schemas::{VariantCode, TICK_S};
 
 /// `esc`: extremum seeking, the model-free scheme of anti-skid practice
 /// (docs/estimators.md#esc). No curve and no network: the set point is a centre plus a sine
@@ -110,9 +110,6 @@ impl EscConfig {
     }
 }
 
-/// Tick period of the stack.
-const DT_S: f64 = 1e-3;
-
 impl ExtremumSeeking {
     pub fn new(config: EscConfig) -> Self {
         Self {
@@ -158,7 +155,7 @@ impl ExtremumSeeking {
 
     fn learn(&mut self, tick: u64, slip: f64, friction: f64) {
         let c = &self.config;
-        let alpha = c.high_pass_tau_s / (c.high_pass_tau_s + DT_S);
+        let alpha = c.high_pass_tau_s / (c.high_pass_tau_s + TICK_S);
         if let Some((last_slip, last_friction)) = self.previous {
             let (hs, hf) = self.high_passed;
             self.high_passed = (
@@ -175,7 +172,7 @@ impl ExtremumSeeking {
             mean(&mut self.slip_echo, hs);
             mean(&mut self.friction_echo, hf);
             let slope = self.slope();
-            self.centre += c.rate_per_s * DT_S * slope / (slope.abs() + c.slope_scale);
+            self.centre += c.rate_per_s * TICK_S * slope / (slope.abs() + c.slope_scale);
         }
         self.previous = Some((slip, friction));
     }
@@ -189,7 +186,7 @@ impl OptimalSlipEstimator for ExtremumSeeking {
     fn estimate(&mut self, input: &EstimatorInput) -> RawEstimate {
         let usable = input.valid && input.slip.is_finite() && input.friction.is_finite();
         if usable && input.slip >= LOCKED_SLIP {
-            self.centre -= self.config.rate_per_s * DT_S;
+            self.centre -= self.config.rate_per_s * TICK_S;
             // The lock's pairs would swamp the echoes: start them again once the wheel turns.
             self.previous = None;
             self.high_passed = (0.0, 0.0);
@@ -281,7 +278,7 @@ mod tests {
         for tick in 0..100 {
             esc.estimate(&input(tick, 1.0, 0.1));
         }
-        let expected = before - 100.0 * EscConfig::DEFAULT.rate_per_s * DT_S;
+        let expected = before - 100.0 * EscConfig::DEFAULT.rate_per_s * TICK_S;
         assert!((esc.centre() - expected).abs() < 1e-12, "{}", esc.centre());
         assert_eq!(esc.slope(), 0.0);
     }
