@@ -105,6 +105,19 @@ fn main() {
         "{:<44} {:>10} {:>10}",
         "mlp-s kernel (one deterministic pass)", p50, p99
     );
+    let mut reduced = learned::load(NetworkKind::Reduced, &ModelSource::Shipped).unwrap();
+    let (p50, p99) = time_each(&all, |w| {
+        black_box(reduced.forward(black_box(w)));
+    });
+    println!(
+        "{:<44} {:>10} {:>10}",
+        format!(
+            "mlp-r kernel (one pass, {} units a layer)",
+            reduced.hidden()
+        ),
+        p50,
+        p99
+    );
     let (p50, p99) = time_each(&all, |w| {
         black_box(mc.run(&dropout, black_box(w)));
     });

@@ -33,7 +33,7 @@ pub fn run(command: ModelsCommand) -> Result<()> {
     let mut kinds: Vec<NetworkKind> = Vec::new();
     for v in &estimators {
         let Some(kind) = NetworkKind::of(*v) else {
-            bail!("`{v}` runs on no network; the learned variants are mlp-s, mlp-d, kal, mlp-cl");
+            bail!("`{v}` runs on no network; the learned variants are mlp-s, mlp-d, kal, mlp-cl, mlp-r");
         };
         if !kinds.contains(&kind) {
             kinds.push(kind);

@@ -8,14 +8,15 @@ use std::path::PathBuf;
 
 #[derive(clap::Args)]
 pub struct TrainArgs {
-    /// Epochs per network (default: the paper's 100; 20 per round with --closed-loop).
+    /// Epochs per network (default: the paper's 100; 20 per round with --closed-loop, 40 with
+    /// --closed-loop --reduced).
     #[arg(long)]
     epochs: Option<usize>,
     /// Seed of the dataset, the initial weights, the batch order and the dropout masks.
     #[arg(long, default_value_t = 1)]
     seed: u64,
     /// Folder for mlp-s.safetensors, mlp-d.safetensors and card.json (with --closed-loop:
-    /// mlp-cl.safetensors and mlp-cl.card.json).
+    /// mlp-cl.safetensors and mlp-cl.card.json, or mlp-r.* with --reduced).
     #[arg(long, default_value = "models")]
     out: PathBuf,
     /// Train `mlp-cl` instead: on the windows of closed-loop runs over a sweep's runways,
@@ -43,6 +44,10 @@ pub struct TrainArgs {
     /// With --closed-loop: new runways per round.
     #[arg(long, default_value_t = 200, requires = "closed_loop")]
     runs: u64,
+    /// With --closed-loop: train `mlp-r` (mlp-r.safetensors and mlp-r.card.json), the same
+    /// recipe at reduced complexity, 32 units a layer instead of 250.
+    #[arg(long, requires = "closed_loop")]
+    reduced: bool,
 }
 
 pub fn train(args: TrainArgs) -> Result<()> {
@@ -51,10 +56,11 @@ pub fn train(args: TrainArgs) -> Result<()> {
             spec: args.spec,
             rounds: args.rounds,
             runs: args.runs,
-            epochs: args.epochs.unwrap_or(20),
+            epochs: args.epochs.unwrap_or(if args.reduced { 40 } else { 20 }),
             seed: args.seed,
             out: args.out,
             shuffle_window: args.shuffle_window.unwrap_or_default(),
+            reduced: args.reduced,
         })?;
         println!("round  windows  validation RMSE  best epoch");
         for r in &card.rounds {

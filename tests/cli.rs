@@ -75,7 +75,7 @@ fn unknown_names_list_the_valid_ones() {
     assert!(
         stderr(&out).contains("invalid value 'lstm' for '--estimator")
             && stderr(&out).contains(
-                "[possible values: gt, fixed, rls, mlp-s, mlp-d, kal, rls-cd, mlp-cl, oracle, fuse, esc]"
+                "[possible values: gt, fixed, rls, mlp-s, mlp-d, kal, rls-cd, mlp-cl, oracle, fuse, esc, mlp-r]"
             ),
         "{}",
         stderr(&out)

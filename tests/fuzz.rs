@@ -170,7 +170,7 @@ proptest! {
         use slipstream_estimator::learned::{parse, SHIPPED_MLP_D, SHIPPED_MLP_S};
         let valid = if dropout { SHIPPED_MLP_D } else { SHIPPED_MLP_S };
         let bytes = apply(valid, &damage);
-        match parse("damaged.safetensors", &bytes) {
+        match parse("damaged.safetensors", &bytes, slipstream_estimator::learned::HIDDEN) {
             Ok(mut net) => {
                 // Flipped weights still make a network; it must still run.
                 let _ = net.forward(&[0.1; slipstream_estimator::learned::INPUT]);

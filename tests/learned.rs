@@ -281,17 +281,31 @@ fn a_fresh_training_reproduces_the_shipped_mlp_d() {
 #[test]
 #[ignore = "about 25 minutes on 2 cores; `cargo test --release --features slipstream/train --test learned -- --ignored`"]
 fn a_fresh_closed_loop_training_reproduces_the_shipped_mlp_cl() {
-    let out = std::env::temp_dir().join(format!("slipstream-mlp-cl-{}", std::process::id()));
+    fresh_closed_loop_training_equals_the_shipped(&[], "mlp-cl", learned::SHIPPED_MLP_CL);
+}
+
+#[test]
+#[ignore = "about 2 minutes on 2 cores, and exact only on the CPU family that trained it; `cargo test --release --features slipstream/train --test learned -- --ignored`"]
+fn a_fresh_closed_loop_training_reproduces_the_shipped_mlp_r() {
+    fresh_closed_loop_training_equals_the_shipped(&["--reduced"], "mlp-r", learned::SHIPPED_MLP_R);
+}
+
+fn fresh_closed_loop_training_equals_the_shipped(flags: &[&str], name: &str, shipped: &[u8]) {
+    let out = std::env::temp_dir().join(format!("slipstream-{name}-{}", std::process::id()));
     let status = std::process::Command::new(env!("CARGO_BIN_EXE_slipstream"))
         .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .args(["train", "--closed-loop", "--out"])
+        .args(["train", "--closed-loop"])
+        .args(flags)
+        .arg("--out")
         .arg(&out)
         .status()
         .unwrap();
     assert!(status.success());
-    let fresh = std::fs::read(out.join("mlp-cl.safetensors")).unwrap();
+    let fresh = std::fs::read(out.join(format!("{name}.safetensors"))).unwrap();
     assert!(
-        fresh == learned::SHIPPED_MLP_CL,
-        "a fresh `slipstream train --closed-loop` differs from models/mlp-cl.safetensors"
+        fresh == shipped,
+        "a fresh `slipstream train --closed-loop {}` differs from models/{name}.safetensors",
+        flags.join(" ")
     );
+    std::fs::remove_dir_all(&out).unwrap();
 }

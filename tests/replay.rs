@@ -51,6 +51,10 @@ fn replaying_the_recorded_variant_reproduces_its_estimates_and_rmse() {
             "wsw-esc.mcap",
             vec!["--scenario", "wsw", "--estimator", "esc"],
         ),
+        (
+            "sds-mlp-r.mcap",
+            vec!["--scenario", "sds", "--estimator", "mlp-r"],
+        ),
     ] {
         let live = record(&cwd, file, &args);
         let estimator = live["estimator"].as_str().unwrap().to_owned();

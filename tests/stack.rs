@@ -43,6 +43,7 @@ fn lockstep_run_equals_sim_bit_for_bit() {
         ("sws", "kal"),
         ("sds", "fuse"),
         ("dsw", "esc"),
+        ("wds", "mlp-r"),
     ] {
         let (run_trace, sim_trace) = (
             temp(&format!("run-{scenario}-{estimator}.csv")),

@@ -48,7 +48,7 @@ fn a_sweep_its_shards_and_its_report_agree() {
     ]));
     assert!(report.contains("| kal | 6 |"), "{report}");
     let rows = lines(&whole.join("runs.jsonl"));
-    assert_eq!(rows.len(), 6 * 11);
+    assert_eq!(rows.len(), 6 * 12);
     for row in &rows {
         let v: serde_json::Value = serde_json::from_str(row).unwrap();
         let ratio = v["ratio_to_gt"].as_f64().unwrap();
@@ -148,12 +148,12 @@ fn failed_runs_are_rows_with_their_error_and_bad_specs_are_located() {
     ]);
     assert!(!run.status.success());
     let rows = lines(&out.join("runs.jsonl"));
-    assert_eq!(rows.len(), 2 * 11);
+    assert_eq!(rows.len(), 2 * 12);
     for row in rows {
         let v: serde_json::Value = serde_json::from_str(&row).unwrap();
         assert!(v["error"].as_str().unwrap().contains("scenarios"), "{row}");
     }
-    assert!(String::from_utf8_lossy(&run.stderr).contains("22 runs failed"));
+    assert!(String::from_utf8_lossy(&run.stderr).contains("24 runs failed"));
 
     let spec = out.join("bad.toml");
     std::fs::write(

@@ -138,6 +138,8 @@ code_enum! {
         Fuse = 10, "fuse",
         /// Extremum seeking: a dithered set point climbing the measured friction's slope.
         Esc = 11, "esc",
+        /// `mlp-cl`'s training at reduced complexity: 32 units a layer instead of 250.
+        MlpR = 12, "mlp-r",
     }
 }
 
@@ -195,7 +197,7 @@ mod tests {
         let err = VariantCode::from_name("lstm").unwrap_err();
         assert_eq!(
             err.to_string(),
-            "unknown estimator variant `lstm`; valid: gt, fixed, rls, mlp-s, mlp-d, kal, rls-cd, mlp-cl, oracle, fuse, esc"
+            "unknown estimator variant `lstm`; valid: gt, fixed, rls, mlp-s, mlp-d, kal, rls-cd, mlp-cl, oracle, fuse, esc, mlp-r"
         );
         assert!(SurfaceCode::from_code(99).is_err());
     }

@@ -63,6 +63,7 @@ impl EstimatorConfig {
                 | VariantCode::MlpS
                 | VariantCode::MlpD
                 | VariantCode::MlpCl
+                | VariantCode::MlpR
                 | VariantCode::Fuse
         );
         let detects = matches!(variant, VariantCode::RlsCd | VariantCode::Fuse);
@@ -71,11 +72,15 @@ impl EstimatorConfig {
             noise_adaptation: detects.then_some(NoiseAdaptation::DEFAULT),
             ..RlsConfig::default()
         };
-        let closed_loop_net = matches!(variant, VariantCode::MlpCl | VariantCode::Fuse);
+        let closed_loop_net = matches!(
+            variant,
+            VariantCode::MlpCl | VariantCode::MlpR | VariantCode::Fuse
+        );
         let defaults = LearnedConfig::default();
         let learned = LearnedConfig {
             constant_sigma: match variant {
                 VariantCode::MlpS => Some(LearnedConfig::MLP_S_SIGMA),
+                VariantCode::MlpR => Some(LearnedConfig::MLP_R_SIGMA),
                 _ if closed_loop_net => Some(LearnedConfig::MLP_CL_SIGMA),
                 _ => None,
             },
@@ -141,7 +146,7 @@ impl EstimatorConfig {
         Ok(())
     }
 
-    /// The learned variant of this configuration (`mlp-s`, `mlp-d`, `kal` or `mlp-cl`; the
+    /// The learned variant of this configuration (`mlp-s`, `mlp-d`, `kal`, `mlp-cl` or `mlp-r`; the
     /// `mlp-cl` part of `fuse`) with its model.
     pub(crate) fn learned(&self) -> Result<Learned, BuildError> {
         let kind = NetworkKind::of(self.variant).ok_or(BuildError::NoNetwork(self.variant))?;
@@ -164,9 +169,11 @@ impl EstimatorConfig {
                 sigma: Self::FIXED_SIGMA,
             }),
             VariantCode::Rls | VariantCode::RlsCd => Box::new(Rls::new(self.rls)),
-            VariantCode::MlpS | VariantCode::MlpD | VariantCode::Kal | VariantCode::MlpCl => {
-                Box::new(self.learned()?)
-            }
+            VariantCode::MlpS
+            | VariantCode::MlpD
+            | VariantCode::Kal
+            | VariantCode::MlpCl
+            | VariantCode::MlpR => Box::new(self.learned()?),
             VariantCode::Esc => Box::new(ExtremumSeeking::new(self.esc)),
             VariantCode::Fuse => Box::new(Fused::new(
                 Box::new(Rls::new(self.rls)),

@@ -121,9 +121,9 @@ pub fn default_variants(loop_mode: LoopMode) -> Vec<VariantCode> {
     use VariantCode::*;
     match loop_mode {
         LoopMode::Closed => vec![
-            Gt, Oracle, Fixed, Rls, RlsCd, MlpS, MlpD, Kal, MlpCl, Fuse, Esc,
+            Gt, Oracle, Fixed, Rls, RlsCd, MlpS, MlpD, Kal, MlpCl, Fuse, Esc, MlpR,
         ],
-        LoopMode::Open => vec![Rls, RlsCd, MlpS, MlpD, Kal, MlpCl, Fuse],
+        LoopMode::Open => vec![Rls, RlsCd, MlpS, MlpD, Kal, MlpCl, Fuse, MlpR],
     }
 }
 
@@ -403,29 +403,43 @@ impl Report {
     }
 }
 
+/// A claim judged on the scenarios where `holds` can tell; `None` where it can on none.
+fn judge(
+    scenarios: &[String],
+    text: &str,
+    target: usize,
+    holds: &dyn Fn(&str) -> Option<bool>,
+) -> Option<Comparison> {
+    let judged: Vec<(&String, bool)> = scenarios
+        .iter()
+        .filter_map(|s| holds(s).map(|h| (s, h)))
+        .collect();
+    if judged.is_empty() {
+        return None;
+    }
+    Some(Comparison {
+        claim: text.to_owned(),
+        holds_in: judged.iter().filter(|(_, h)| *h).count(),
+        of: judged.len(),
+        target: target.min(judged.len()),
+        exceptions: judged
+            .iter()
+            .filter(|(_, h)| !*h)
+            .map(|(s, _)| (*s).clone())
+            .collect(),
+    })
+}
+
+/// Records a claim: its text, how many scenarios it should hold in, and whether it holds in
+/// one (`None` where a variant it needs did not run there).
+type Claim<'a> = dyn FnMut(&str, usize, &dyn Fn(&str) -> Option<bool>) + 'a;
+
 /// The paper's claims (issue targets) where the variants they speak of were run.
 fn comparisons(rows: &[EvalRow], scenarios: &[String], loop_mode: LoopMode) -> Vec<Comparison> {
     use VariantCode::*;
     let mut out = Vec::new();
     let mut claim = |text: &str, target: usize, holds: &dyn Fn(&str) -> Option<bool>| {
-        let judged: Vec<(&String, bool)> = scenarios
-            .iter()
-            .filter_map(|s| holds(s).map(|h| (s, h)))
-            .collect();
-        if judged.is_empty() {
-            return;
-        }
-        out.push(Comparison {
-            claim: text.to_owned(),
-            holds_in: judged.iter().filter(|(_, h)| *h).count(),
-            of: judged.len(),
-            target: target.min(judged.len()),
-            exceptions: judged
-                .iter()
-                .filter(|(_, h)| !*h)
-                .map(|(s, _)| (*s).clone())
-                .collect(),
-        });
+        out.extend(judge(scenarios, text, target, holds));
     };
     let n = scenarios.len();
     let scaled = |of_17: usize| (of_17 * n).div_ceil(17);
@@ -442,43 +456,59 @@ fn comparisons(rows: &[EvalRow], scenarios: &[String], loop_mode: LoopMode) -> V
         },
     );
     if loop_mode == LoopMode::Closed {
-        for v in [MlpS, MlpD, Kal] {
-            claim(
-                &format!("{} stops shorter than rls", v.name()),
-                scaled(14),
-                &|s| {
-                    Some(
-                        row(rows, s, v.name())?.stop_distance_m
-                            < row(rows, s, Rls.name())?.stop_distance_m,
-                    )
-                },
-            );
-        }
-        claim("kal stops within 5 % of gt", n, &|s| {
-            let (k, g) = (row(rows, s, Kal.name())?, row(rows, s, Gt.name())?);
-            Some(k.stop_distance_m <= 1.05 * g.stop_distance_m)
-        });
-        // The paper's conclusion, for the learned variant beyond the paper.
-        claim("mlp-cl stops shorter than rls and fixed", n, &|s| {
-            let d = row(rows, s, MlpCl.name())?.stop_distance_m;
-            Some(
-                d < row(rows, s, Rls.name())?.stop_distance_m
-                    && d < row(rows, s, Fixed.name())?.stop_distance_m,
-            )
-        });
-        claim("mlp-cl stops within 5 % of gt", n, &|s| {
-            let (m, g) = (row(rows, s, MlpCl.name())?, row(rows, s, Gt.name())?);
-            Some(m.stop_distance_m <= 1.05 * g.stop_distance_m)
-        });
-        claim("fuse (recommended) stops within 2 % of gt", n, &|s| {
-            let (r, g) = (row(rows, s, Fuse.name())?, row(rows, s, Gt.name())?);
-            Some(r.stop_distance_m <= 1.02 * g.stop_distance_m)
-        });
-        // The model-free baseline against the fixed-slip practice it would replace.
-        claim("esc (model-free) stops shorter than fixed", n, &|s| {
-            let (e, f) = (row(rows, s, Esc.name())?, row(rows, s, Fixed.name())?);
-            Some(e.stop_distance_m < f.stop_distance_m)
-        });
+        closed_loop_claims(rows, n, &mut claim);
     }
     out
+}
+
+/// The claims about braking, judged in closed loop only.
+fn closed_loop_claims(rows: &[EvalRow], n: usize, claim: &mut Claim<'_>) {
+    use VariantCode::*;
+    let scaled = |of_17: usize| (of_17 * n).div_ceil(17);
+    for v in [MlpS, MlpD, Kal] {
+        claim(
+            &format!("{} stops shorter than rls", v.name()),
+            scaled(14),
+            &|s| {
+                Some(
+                    row(rows, s, v.name())?.stop_distance_m
+                        < row(rows, s, Rls.name())?.stop_distance_m,
+                )
+            },
+        );
+    }
+    claim("kal stops within 5 % of gt", n, &|s| {
+        let (k, g) = (row(rows, s, Kal.name())?, row(rows, s, Gt.name())?);
+        Some(k.stop_distance_m <= 1.05 * g.stop_distance_m)
+    });
+    // The paper's conclusion, for the learned variant beyond the paper.
+    claim("mlp-cl stops shorter than rls and fixed", n, &|s| {
+        let d = row(rows, s, MlpCl.name())?.stop_distance_m;
+        Some(
+            d < row(rows, s, Rls.name())?.stop_distance_m
+                && d < row(rows, s, Fixed.name())?.stop_distance_m,
+        )
+    });
+    claim("mlp-cl stops within 5 % of gt", n, &|s| {
+        let (m, g) = (row(rows, s, MlpCl.name())?, row(rows, s, Gt.name())?);
+        Some(m.stop_distance_m <= 1.05 * g.stop_distance_m)
+    });
+    claim("fuse (recommended) stops within 2 % of gt", n, &|s| {
+        let (r, g) = (row(rows, s, Fuse.name())?, row(rows, s, Gt.name())?);
+        Some(r.stop_distance_m <= 1.02 * g.stop_distance_m)
+    });
+    // The model-free baseline against the fixed-slip practice it would replace.
+    claim("esc (model-free) stops shorter than fixed", n, &|s| {
+        let (e, f) = (row(rows, s, Esc.name())?, row(rows, s, Fixed.name())?);
+        Some(e.stop_distance_m < f.stop_distance_m)
+    });
+    // The paper's future work: what a twentieth of the network keeps.
+    claim(
+        "mlp-r (reduced) stops within 2 % of mlp-cl or shorter",
+        n,
+        &|s| {
+            let (r, m) = (row(rows, s, MlpR.name())?, row(rows, s, MlpCl.name())?);
+            Some(r.stop_distance_m <= 1.02 * m.stop_distance_m)
+        },
+    );
 }

@@ -24,9 +24,12 @@ pub enum Drivers {
     /// The first round: `rls-cd`, `gt`, and `fixed` at a slip drawn per run from
     /// `fixed_slips`, so that the windows cover the whole reachable range of the curve.
     Seed { fixed_slips: [f64; 2] },
-    /// A later round: the network being trained drives: `mlp-cl` with its default settings,
-    /// its weights from this folder.
-    Network(std::path::PathBuf),
+    /// A later round: the network being trained drives: `variant` (`mlp-cl` or `mlp-r`) with
+    /// its default settings, its weights from the folder `dir`.
+    Network {
+        variant: VariantCode,
+        dir: std::path::PathBuf,
+    },
 }
 
 /// How the windows of a round are taken.
@@ -74,8 +77,8 @@ fn drivers_of(drivers: &Drivers, run: u64) -> Vec<EstimatorConfig> {
                 fixed,
             ]
         }
-        Drivers::Network(dir) => {
-            let mut config = EstimatorConfig::for_variant(VariantCode::MlpCl);
+        Drivers::Network { variant, dir } => {
+            let mut config = EstimatorConfig::for_variant(*variant);
             config.learned.models = ModelSource::Dir(dir.clone());
             vec![config]
         }

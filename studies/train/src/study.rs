@@ -10,6 +10,7 @@ use crate::{
 use anyhow::{Context, Result};
 use indicatif::ProgressBar;
 use slipstream_estimator::learned::{self, LearnedConfig, McDropout};
+use slipstream_schemas::VariantCode;
 use slipstream_sweep::Spec;
 use std::path::{Path, PathBuf};
 
@@ -146,9 +147,9 @@ pub fn train_paper(args: &PaperOptions) -> Result<(Card, PathBuf)> {
     // Score what was written, with the kernel the estimator runs.
     let mc = LearnedConfig::default();
     let mut rows: Vec<LearningRow> = Vec::new();
-    let mut standard = learned::load_file(&files[0])?;
+    let mut standard = learned::load_file(&files[0], learned::HIDDEN)?;
     rows.push(evaluate("mlp-s", &mut standard, None, &dataset));
-    let mut dropout = learned::load_file(&files[1])?;
+    let mut dropout = learned::load_file(&files[1], learned::HIDDEN)?;
     let mut kernel = McDropout::new(&dropout, mc.passes, mc.seed)?;
     rows.push(evaluate("mlp-d", &mut dropout, Some(&mut kernel), &dataset));
 
@@ -219,10 +220,23 @@ pub struct ClosedLoopOptions {
     pub epochs: usize,
     /// Seed of the initial weights and the batch order.
     pub seed: u64,
-    /// Folder for mlp-cl.safetensors and mlp-cl.card.json.
+    /// Folder for mlp-cl.safetensors and mlp-cl.card.json (mlp-r.* when `reduced`).
     pub out: PathBuf,
     /// Shuffle the pairs inside the training windows, every round anew.
     pub shuffle_window: WindowShuffle,
+    /// Train `mlp-r`, the same recipe at [`learned::REDUCED_HIDDEN`] units a layer.
+    pub reduced: bool,
+}
+
+impl ClosedLoopOptions {
+    /// The variant trained: `mlp-cl`, or `mlp-r` when reduced.
+    pub fn variant(&self) -> VariantCode {
+        if self.reduced {
+            VariantCode::MlpR
+        } else {
+            VariantCode::MlpCl
+        }
+    }
 }
 
 /// Collects one round's windows with a progress bar.
@@ -276,7 +290,23 @@ fn shuffled_for_round<'a>(
     std::borrow::Cow::Owned(copy)
 }
 
-/// `mlp-cl`: DAgger rounds over a sweep's runways, each collecting closed-loop windows (the
+/// Who drives round `round` (and their names): the seed drivers first, then the network of
+/// the round before, read from `scratch`.
+fn round_drivers(
+    round: usize,
+    seed: &Drivers,
+    variant: VariantCode,
+    scratch: &Path,
+) -> (Drivers, &'static str) {
+    if round == 0 {
+        (seed.clone(), "rls-cd, gt, fixed")
+    } else {
+        let dir = scratch.to_path_buf();
+        (Drivers::Network { variant, dir }, variant.name())
+    }
+}
+
+/// `mlp-cl` (or `mlp-r`): DAgger rounds over a sweep's runways, each collecting closed-loop windows (the
 /// network of the round before driving) and training on all windows so far; the weights and
 /// card written to `out`. The card, the weights' path and the card's.
 pub fn train_closed_loop(args: &ClosedLoopOptions) -> Result<(ClosedLoopCard, PathBuf, PathBuf)> {
@@ -286,12 +316,16 @@ pub fn train_closed_loop(args: &ClosedLoopOptions) -> Result<(ClosedLoopCard, Pa
     }
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create {}", args.out.display()))?;
+    let variant = args.variant();
+    let name = variant.name();
+    let kind = learned::NetworkKind::of(variant).expect("a learned variant");
     // The networks of the rounds drive from here; removed at the end.
-    let scratch = args.out.join(".mlp-cl-rounds");
+    let scratch = args.out.join(format!(".{name}-rounds"));
     std::fs::create_dir_all(&scratch)
         .with_context(|| format!("cannot create {}", scratch.display()))?;
     let config = TrainConfig {
         epochs: args.epochs,
+        hidden: kind.hidden(),
         ..TrainConfig::paper(0.0, args.seed)
     };
     let seed_drivers = Drivers::Seed {
@@ -303,11 +337,7 @@ pub fn train_closed_loop(args: &ClosedLoopOptions) -> Result<(ClosedLoopCard, Pa
     let mut best = Vec::new();
     for round in 0..args.rounds {
         let runs = round as u64 * args.runs..(round as u64 + 1) * args.runs;
-        let (drivers, who) = if round == 0 {
-            (seed_drivers.clone(), "rls-cd, gt, fixed")
-        } else {
-            (Drivers::Network(scratch.clone()), "mlp-cl")
-        };
+        let (drivers, who) = round_drivers(round, &seed_drivers, variant, &scratch);
         let started = std::time::Instant::now();
         let new = collect_round(&spec, runs.clone(), &drivers, &format!("round {round}"))?;
         let collect_seconds = started.elapsed().as_secs_f64();
@@ -317,12 +347,12 @@ pub fn train_closed_loop(args: &ClosedLoopOptions) -> Result<(ClosedLoopCard, Pa
             "round {round}: {new_windows} new windows driven by {who} ({collect_seconds:.0} s), {} in all",
             windows.len()
         );
-        let (bar, report) = epoch_progress("mlp-cl", config.epochs);
+        let (bar, report) = epoch_progress(name, config.epochs);
         let training = shuffled_for_round(&windows, args, round);
         let trained = crate::train_on(&training, &validation, &config, report)
-            .with_context(|| format!("training mlp-cl, round {round}"))?;
+            .with_context(|| format!("training {name}, round {round}"))?;
         bar.finish();
-        write_atomically(&scratch.join("mlp-cl.safetensors"), &trained.safetensors)?;
+        write_atomically(&scratch.join(kind.file_name()), &trained.safetensors)?;
         rounds.push(Round {
             round,
             drivers: who.to_owned(),
@@ -336,7 +366,7 @@ pub fn train_closed_loop(args: &ClosedLoopOptions) -> Result<(ClosedLoopCard, Pa
         });
         best = trained.safetensors;
     }
-    let path = args.out.join("mlp-cl.safetensors");
+    let path = args.out.join(kind.file_name());
     write_atomically(&path, &best)?;
     std::fs::remove_dir_all(&scratch)
         .with_context(|| format!("cannot remove {}", scratch.display()))?;
@@ -350,7 +380,7 @@ pub fn train_closed_loop(args: &ClosedLoopOptions) -> Result<(ClosedLoopCard, Pa
         shuffle_window: args.shuffle_window,
         rounds,
     };
-    let card_path = args.out.join("mlp-cl.card.json");
+    let card_path = args.out.join(format!("{name}.card.json"));
     write_atomically(
         &card_path,
         (serde_json::to_string_pretty(&card)? + "\n").as_bytes(),

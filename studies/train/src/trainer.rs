@@ -22,6 +22,13 @@ pub struct TrainConfig {
     /// Dropout probability after each hidden activation (0 for `mlp-s`).
     pub dropout: f64,
     pub seed: u64,
+    /// Units of each hidden layer (the paper's 250, left out of a card).
+    #[serde(skip_serializing_if = "is_paper_width")]
+    pub hidden: usize,
+}
+
+fn is_paper_width(hidden: &usize) -> bool {
+    *hidden == HIDDEN
 }
 
 impl TrainConfig {
@@ -34,6 +41,7 @@ impl TrainConfig {
             weight_decay: 1e-4,
             dropout,
             seed,
+            hidden: HIDDEN,
         }
     }
 }
@@ -87,8 +95,8 @@ struct Net {
 
 impl Net {
     /// PyTorch's default `Linear` initialisation: U(−1/√fan_in, 1/√fan_in) for weights and biases.
-    fn new(rng: &mut StdRng, device: &Device) -> candle_core::Result<Self> {
-        let shapes: [(usize, usize); 3] = [(HIDDEN, INPUT), (HIDDEN, HIDDEN), (1, HIDDEN)];
+    fn new(hidden: usize, rng: &mut StdRng, device: &Device) -> candle_core::Result<Self> {
+        let shapes: [(usize, usize); 3] = [(hidden, INPUT), (hidden, hidden), (1, hidden)];
         let mut vars = Vec::new();
         for (out, inp) in shapes {
             let bound = 1.0 / (inp as f64).sqrt();
@@ -149,10 +157,15 @@ impl Net {
 }
 
 /// Inverted-dropout mask: 0 with probability p, else 1/(1 − p).
-fn mask(rng: &mut StdRng, rows: usize, p: f64, device: &Device) -> candle_core::Result<Tensor> {
+fn mask(
+    rng: &mut StdRng,
+    (rows, hidden): (usize, usize),
+    p: f64,
+    device: &Device,
+) -> candle_core::Result<Tensor> {
     let keep = 1.0 - p;
     let threshold = (p * 4_294_967_296.0) as u64;
-    let values: Vec<f32> = (0..rows * HIDDEN)
+    let values: Vec<f32> = (0..rows * hidden)
         .map(|_| {
             if u64::from(rng.next_u32()) < threshold {
                 0.0
@@ -161,7 +174,7 @@ fn mask(rng: &mut StdRng, rows: usize, p: f64, device: &Device) -> candle_core::
             }
         })
         .collect();
-    Tensor::from_vec(values, (rows, HIDDEN), device)
+    Tensor::from_vec(values, (rows, hidden), device)
 }
 
 fn rmse(net: &Net, windows: &Windows, device: &Device) -> candle_core::Result<f64> {
@@ -196,7 +209,7 @@ pub fn train_on(
     let device = Device::Cpu;
     let start = Instant::now();
     let mut rng = StdRng::seed_from_u64(config.seed);
-    let net = Net::new(&mut rng, &device)?;
+    let net = Net::new(config.hidden, &mut rng, &device)?;
     let params = ParamsAdamW {
         lr: config.learning_rate,
         beta1: 0.9,
@@ -255,6 +268,11 @@ fn check(train: &Windows, validation: &Windows, config: &TrainConfig) -> Result<
             "epochs ({}) and batch size ({}) must be positive",
             config.epochs, config.batch_size
         )));
+    }
+    if config.hidden == 0 {
+        return Err(TrainError::Config(
+            "a network needs at least one hidden unit".into(),
+        ));
     }
     if !(0.0..1.0).contains(&config.dropout) {
         return Err(TrainError::Config(format!(
@@ -334,8 +352,8 @@ fn step(
     let (rows, device) = (x.dim(0)?, x.device());
     let masks = if config.dropout > 0.0 {
         Some((
-            mask(rng, rows, config.dropout, device)?,
-            mask(rng, rows, config.dropout, device)?,
+            mask(rng, (rows, config.hidden), config.dropout, device)?,
+            mask(rng, (rows, config.hidden), config.dropout, device)?,
         ))
     } else {
         None
@@ -435,7 +453,7 @@ mod tests {
             .map(|_| rng.random_range(0.0..1.2f32))
             .collect();
         let reference = framework_forward(&trained.safetensors, &inputs, rows).unwrap();
-        let mut kernel = parse("trained", &trained.safetensors).unwrap();
+        let mut kernel = parse("trained", &trained.safetensors, HIDDEN).unwrap();
         for (i, expected) in reference.iter().enumerate() {
             let got = kernel.forward(&inputs[i * INPUT..(i + 1) * INPUT]);
             assert!(

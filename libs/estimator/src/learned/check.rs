@@ -2,7 +2,7 @@
 //! exactly what does not: every problem of every file, each naming its tensor and what to do,
 //! where loading stops at the first.
 
-use super::model::{parse, read_dropout, NetworkKind, TENSORS};
+use super::model::{parse, read_dropout, tensors, NetworkKind};
 use safetensors::{Dtype, SafeTensors};
 use slipstream_schemas::VariantCode;
 use std::path::{Path, PathBuf};
@@ -66,7 +66,7 @@ pub fn check_dir(dir: &Path, kinds: &[NetworkKind]) -> Vec<NetworkCheck> {
 }
 
 fn check_bytes(kind: NetworkKind, bytes: &[u8], check: &mut NetworkCheck) {
-    let tensors = match SafeTensors::deserialize(bytes) {
+    let file = match SafeTensors::deserialize(bytes) {
         Ok(t) => t,
         Err(e) => {
             check.problems.push(format!(
@@ -76,10 +76,10 @@ fn check_bytes(kind: NetworkKind, bytes: &[u8], check: &mut NetworkCheck) {
             return;
         }
     };
-    let missing = check_tensors(&tensors, &mut check.problems);
+    let missing = check_tensors(&file, kind.hidden(), &mut check.problems);
     let problems = &mut check.problems;
-    let known: Vec<&str> = TENSORS.iter().map(|(n, _)| *n).collect();
-    let mut extra: Vec<String> = tensors
+    let known: Vec<&str> = tensors(kind.hidden()).iter().map(|(n, _)| *n).collect();
+    let mut extra: Vec<String> = file
         .names()
         .into_iter()
         .filter(|n| !known.contains(n))
@@ -100,13 +100,13 @@ fn check_bytes(kind: NetworkKind, bytes: &[u8], check: &mut NetworkCheck) {
     }
     check_dropout(kind, bytes, check);
     if check.problems.is_empty() {
-        probe(bytes, check);
+        probe(bytes, kind.hidden(), check);
     }
 }
 
 /// Loads the network and runs it on [`dry_window`]; an answer outside (0, 1) is a problem.
-fn probe(bytes: &[u8], check: &mut NetworkCheck) {
-    match parse(&check.file.display().to_string(), bytes) {
+fn probe(bytes: &[u8], hidden: usize, check: &mut NetworkCheck) {
+    match parse(&check.file.display().to_string(), bytes, hidden) {
         Ok(mut net) => {
             let answer = net.forward(&dry_window());
             check.dry_answer = Some(answer);
@@ -122,11 +122,11 @@ fn probe(bytes: &[u8], check: &mut NetworkCheck) {
     }
 }
 
-/// The layout's tensors of `tensors`: each one's name, dtype, shape and values; whether one
-/// was missing.
-fn check_tensors(tensors: &SafeTensors<'_>, problems: &mut Vec<String>) -> bool {
+/// The layout's tensors (of a network `hidden` units wide) in `file`: each one's name, dtype,
+/// shape and values; whether one was missing.
+fn check_tensors(file: &SafeTensors<'_>, hidden: usize, problems: &mut Vec<String>) -> bool {
     let present: Vec<String> = {
-        let mut names: Vec<(String, Vec<usize>)> = tensors
+        let mut names: Vec<(String, Vec<usize>)> = file
             .tensors()
             .into_iter()
             .map(|(name, view)| (name, view.shape().to_vec()))
@@ -135,13 +135,13 @@ fn check_tensors(tensors: &SafeTensors<'_>, problems: &mut Vec<String>) -> bool 
         names.iter().map(|(n, s)| format!("{n} {s:?}")).collect()
     };
     let mut missing = false;
-    for (name, [rows, cols]) in TENSORS {
+    for (name, [rows, cols]) in tensors(hidden) {
         let expected = if cols == 1 {
             vec![rows]
         } else {
             vec![rows, cols]
         };
-        let Ok(view) = tensors.tensor(name) else {
+        let Ok(view) = file.tensor(name) else {
             problems.push(format!(
                 "no tensor `{name}` (F32 {expected:?}); the file has: {}",
                 present.join(", ")
@@ -290,6 +290,32 @@ mod tests {
             assert!((0.08..0.3).contains(&answer), "{check:?}");
         }
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_network_of_the_other_width_is_refused_with_the_shape_it_should_have() {
+        let dir = scratch("width");
+        // The paper's 250-wide mlp-s written where mlp-r's 32-wide network belongs, and back.
+        let (wide, dropout) = shipped(NetworkKind::Standard);
+        write(&dir, NetworkKind::Reduced, &wide, &dropout);
+        let (narrow, dropout) = shipped(NetworkKind::Reduced);
+        write(&dir, NetworkKind::ClosedLoop, &narrow, &dropout);
+        let checks = check_dir(&dir, &[NetworkKind::Reduced, NetworkKind::ClosedLoop]);
+        std::fs::remove_dir_all(&dir).unwrap();
+        let (reduced, closed_loop) = (&checks[0].problems, &checks[1].problems);
+        assert!(
+            reduced
+                .iter()
+                .any(|p| p.contains("`fc1.weight` has shape [250, 100], expected [32, 100]")),
+            "{reduced:?}"
+        );
+        assert!(
+            closed_loop
+                .iter()
+                .any(|p| p.contains("`fc2.weight` has shape [32, 32], expected [250, 250]")),
+            "{closed_loop:?}"
+        );
+        assert_eq!(checks[0].variants, ["mlp-r"]);
     }
 
     #[test]

@@ -91,6 +91,11 @@ impl McDropout {
         if passes < 2 {
             return Err(ModelError::Passes(passes));
         }
+        if net.hidden() != HIDDEN {
+            return Err(ModelError::DropoutWidth {
+                found: net.hidden(),
+            });
+        }
         Ok(Self {
             passes,
             keep: 1.0 - p,
@@ -207,7 +212,24 @@ pub fn dense_mc_dropout(net: &Mlp, x: &[f32], passes: usize, seed: u64) -> McEst
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
-    use crate::learned::INPUT;
+    use crate::learned::{INPUT, REDUCED_HIDDEN};
+
+    #[test]
+    fn mc_dropout_refuses_a_network_of_another_width() {
+        let h = REDUCED_HIDDEN;
+        let narrow = Mlp::from_parts(
+            vec![0.1; h * INPUT],
+            vec![0.0; h],
+            vec![0.1; h * h],
+            vec![0.0; h],
+            vec![0.1; h],
+            0.0,
+            0.075,
+        );
+        let err = McDropout::new(&narrow, 100, 1).unwrap_err();
+        assert_eq!(err, ModelError::DropoutWidth { found: h });
+        assert!(err.to_string().contains("250 hidden units"), "{err}");
+    }
 
     /// A network with random weights of a trained one's scale, and a window of plausible pairs.
     pub(crate) fn random_net(seed: u64) -> (Mlp, Vec<f32>) {

@@ -18,9 +18,9 @@ pub use dropout::{dense_mc_dropout, GapSampler, McDropout, McEstimate};
 pub use kalman::{KalmanConfig, KalmanModel, SlipKalman};
 pub use model::{
     flush_subnormals, load, load_file, parse, ModelError, ModelSource, NetworkKind, SHIPPED_MLP_CL,
-    SHIPPED_MLP_D, SHIPPED_MLP_S,
+    SHIPPED_MLP_D, SHIPPED_MLP_R, SHIPPED_MLP_S,
 };
-pub use network::{Mlp, HIDDEN, INPUT};
+pub use network::{Mlp, HIDDEN, INPUT, REDUCED_HIDDEN};
 
 use crate::variants::{EstimatorInput, OptimalSlipEstimator, RawEstimate, LOCKED_SLIP};
 use slipstream_schemas::VariantCode;
@@ -80,6 +80,8 @@ impl LearnedConfig {
     pub const MLP_S_SIGMA: f64 = 0.17;
     /// `mlp-cl`'s σ: 96 % of the sweep's ticks.
     pub const MLP_CL_SIGMA: f64 = 0.11;
+    /// `mlp-r`'s σ (to be calibrated like the others).
+    pub const MLP_R_SIGMA: f64 = 0.11;
 }
 
 impl Default for LearnedConfig {
@@ -142,7 +144,7 @@ impl Learned {
     /// Builds `mlp-s`, `mlp-d` or `kal`; the network must take `2 × taps` inputs.
     pub fn new(variant: VariantCode, net: Mlp, config: LearnedConfig) -> Result<Self, ModelError> {
         let head = match variant {
-            VariantCode::MlpS | VariantCode::MlpCl => Head::Standard,
+            VariantCode::MlpS | VariantCode::MlpCl | VariantCode::MlpR => Head::Standard,
             VariantCode::MlpD => Head::Dropout(McDropout::new(&net, config.passes, config.seed)?),
             VariantCode::Kal => Head::DropoutKalman(
                 McDropout::new(&net, config.passes, config.seed)?,

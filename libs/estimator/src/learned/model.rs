@@ -1,6 +1,6 @@
 //! Loading trained networks from safetensors files.
 
-use super::network::{Mlp, HIDDEN, INPUT};
+use super::network::{Mlp, HIDDEN, INPUT, REDUCED_HIDDEN};
 use safetensors::{Dtype, SafeTensors};
 use slipstream_schemas::VariantCode;
 use std::path::{Path, PathBuf};
@@ -11,6 +11,8 @@ pub static SHIPPED_MLP_S: &[u8] = include_bytes!("../../../../models/mlp-s.safet
 pub static SHIPPED_MLP_D: &[u8] = include_bytes!("../../../../models/mlp-d.safetensors");
 /// The shipped `models/mlp-cl.safetensors`, built into the binary.
 pub static SHIPPED_MLP_CL: &[u8] = include_bytes!("../../../../models/mlp-cl.safetensors");
+/// The shipped `models/mlp-r.safetensors`, built into the binary.
+pub static SHIPPED_MLP_R: &[u8] = include_bytes!("../../../../models/mlp-r.safetensors");
 
 /// Which trained network a variant needs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -21,6 +23,8 @@ pub enum NetworkKind {
     Dropout,
     /// Trained on closed-loop windows: `mlp-cl`.
     ClosedLoop,
+    /// `mlp-cl`'s training at reduced width ([`REDUCED_HIDDEN`] units a layer): `mlp-r`.
+    Reduced,
 }
 
 impl NetworkKind {
@@ -29,11 +33,25 @@ impl NetworkKind {
             VariantCode::MlpS => Some(Self::Standard),
             VariantCode::MlpD | VariantCode::Kal => Some(Self::Dropout),
             VariantCode::MlpCl | VariantCode::Fuse => Some(Self::ClosedLoop),
+            VariantCode::MlpR => Some(Self::Reduced),
             _ => None,
         }
     }
 
-    pub const ALL: &'static [Self] = &[Self::Standard, Self::Dropout, Self::ClosedLoop];
+    pub const ALL: &'static [Self] = &[
+        Self::Standard,
+        Self::Dropout,
+        Self::ClosedLoop,
+        Self::Reduced,
+    ];
+
+    /// Units of each hidden layer.
+    pub const fn hidden(self) -> usize {
+        match self {
+            Self::Reduced => REDUCED_HIDDEN,
+            _ => HIDDEN,
+        }
+    }
 
     /// The shipped weights, built into the binary.
     pub fn shipped(self) -> &'static [u8] {
@@ -41,6 +59,7 @@ impl NetworkKind {
             Self::Standard => SHIPPED_MLP_S,
             Self::Dropout => SHIPPED_MLP_D,
             Self::ClosedLoop => SHIPPED_MLP_CL,
+            Self::Reduced => SHIPPED_MLP_R,
         }
     }
 
@@ -50,6 +69,7 @@ impl NetworkKind {
             Self::Standard => "mlp-s.safetensors",
             Self::Dropout => "mlp-d.safetensors",
             Self::ClosedLoop => "mlp-cl.safetensors",
+            Self::Reduced => "mlp-r.safetensors",
         }
     }
 }
@@ -89,6 +109,8 @@ pub enum ModelError {
     Dropout { file: String, value: String },
     #[error("MC dropout needs a network trained with dropout (p = {p}); use mlp-d.safetensors")]
     NoDropout { p: f32 },
+    #[error("MC dropout needs a network of {HIDDEN} hidden units a layer, this one has {found}")]
+    DropoutWidth { found: usize },
     #[error("MC dropout needs at least 2 passes, got {0}")]
     Passes(usize),
     #[error("a window of {taps} pairs does not fit a network of {inputs} inputs")]
@@ -97,15 +119,18 @@ pub enum ModelError {
     NotLearned(VariantCode),
 }
 
-/// Names and shapes of the tensors (PyTorch/candle `Linear` layout: weight is out × in).
-pub(crate) const TENSORS: [(&str, [usize; 2]); 6] = [
-    ("fc1.weight", [HIDDEN, INPUT]),
-    ("fc1.bias", [HIDDEN, 1]),
-    ("fc2.weight", [HIDDEN, HIDDEN]),
-    ("fc2.bias", [HIDDEN, 1]),
-    ("fc3.weight", [1, HIDDEN]),
-    ("fc3.bias", [1, 1]),
-];
+/// Names and shapes of the tensors of a network of `hidden` units a layer (PyTorch/candle
+/// `Linear` layout: weight is out × in).
+pub(crate) const fn tensors(hidden: usize) -> [(&'static str, [usize; 2]); 6] {
+    [
+        ("fc1.weight", [hidden, INPUT]),
+        ("fc1.bias", [hidden, 1]),
+        ("fc2.weight", [hidden, hidden]),
+        ("fc2.bias", [hidden, 1]),
+        ("fc3.weight", [1, hidden]),
+        ("fc3.bias", [1, 1]),
+    ]
+}
 
 /// Loads the network a variant needs.
 pub fn load(kind: NetworkKind, source: &ModelSource) -> Result<Mlp, ModelError> {
@@ -113,30 +138,32 @@ pub fn load(kind: NetworkKind, source: &ModelSource) -> Result<Mlp, ModelError> 
         ModelSource::Shipped => parse(
             &format!("models/{} (built in)", kind.file_name()),
             kind.shipped(),
+            kind.hidden(),
         ),
-        ModelSource::Dir(dir) => load_file(&dir.join(kind.file_name())),
+        ModelSource::Dir(dir) => load_file(&dir.join(kind.file_name()), kind.hidden()),
     }
 }
 
-/// Loads a network from a file.
-pub fn load_file(path: &Path) -> Result<Mlp, ModelError> {
+/// Loads a network of `hidden` units a layer from a file.
+pub fn load_file(path: &Path, hidden: usize) -> Result<Mlp, ModelError> {
     let file = path.display().to_string();
     let bytes = std::fs::read(path).map_err(|e| ModelError::Read {
         file: file.clone(),
         reason: e.to_string(),
     })?;
-    parse(&file, &bytes)
+    parse(&file, &bytes, hidden)
 }
 
-/// Parses safetensors bytes; `file` names them in errors.
-pub fn parse(file: &str, bytes: &[u8]) -> Result<Mlp, ModelError> {
-    let tensors = SafeTensors::deserialize(bytes).map_err(|e| ModelError::Format {
+/// Parses the safetensors bytes of a network of `hidden` units a layer; `file` names them in
+/// errors.
+pub fn parse(file: &str, bytes: &[u8], hidden: usize) -> Result<Mlp, ModelError> {
+    let contents = SafeTensors::deserialize(bytes).map_err(|e| ModelError::Format {
         file: file.to_owned(),
         reason: e.to_string(),
     })?;
-    let mut parts: Vec<Vec<f32>> = Vec::with_capacity(TENSORS.len());
-    for (name, [rows, cols]) in TENSORS {
-        let view = tensors.tensor(name).map_err(|_| ModelError::Missing {
+    let mut parts: Vec<Vec<f32>> = Vec::with_capacity(6);
+    for (name, [rows, cols]) in tensors(hidden) {
+        let view = contents.tensor(name).map_err(|_| ModelError::Missing {
             file: file.to_owned(),
             tensor: name,
         })?;
@@ -229,7 +256,9 @@ mod subnormal_tests {
     fn no_shipped_weight_is_subnormal() {
         for &kind in NetworkKind::ALL {
             let (name, values) = (kind.file_name(), raw_values(kind.shipped()));
-            assert!(values.len() > 80_000, "{name}: {} values", values.len());
+            let hidden = kind.hidden();
+            let count = hidden * (INPUT + hidden + 3) + 1;
+            assert_eq!(values.len(), count, "{name}: {} values", values.len());
             let subnormal = values.iter().filter(|v| v.is_subnormal()).count();
             assert_eq!(subnormal, 0, "{name}: {subnormal} subnormal weights");
         }

@@ -1,9 +1,12 @@
-//! The MLP 100 → 250 → 250 → 1 (ReLU) and its deterministic forward pass, in f32 like training.
+//! The MLP 100 → H → H → 1 (ReLU) and its deterministic forward pass, in f32 like training:
+//! H = 250 for the paper's networks, fewer for the reduced one.
 
 /// Inputs: 50 interleaved (λ, μ) pairs.
 pub const INPUT: usize = 100;
-/// Units of each hidden layer.
+/// Units of each hidden layer of the paper's networks.
 pub const HIDDEN: usize = 250;
+/// Units of each hidden layer of the reduced-complexity network (`mlp-r`).
+pub const REDUCED_HIDDEN: usize = 32;
 
 /// Weights of the network, laid out for the kernels: row-major W (out × in) for dot products,
 /// and W₂ column-major too, so that MC dropout can subtract one dropped unit's column.
@@ -16,6 +19,8 @@ pub struct Mlp {
     pub(crate) b2: Vec<f32>,
     pub(crate) w3: Vec<f32>,
     pub(crate) b3: f32,
+    /// Units of each hidden layer (the length of `b1`).
+    hidden: usize,
     /// Dropout probability the network was trained with (0 for `mlp-s`).
     pub(crate) dropout: f32,
     /// Scratch of the deterministic pass, so it allocates nothing.
@@ -24,7 +29,8 @@ pub struct Mlp {
 }
 
 impl Mlp {
-    /// A network from row-major (out × in) weights; the caller has checked the shapes.
+    /// A network from row-major (out × in) weights, its width that of `b1`; the caller has
+    /// checked the shapes.
     pub fn from_parts(
         w1: Vec<f32>,
         b1: Vec<f32>,
@@ -34,14 +40,15 @@ impl Mlp {
         b3: f32,
         dropout: f32,
     ) -> Self {
+        let hidden = b1.len();
         debug_assert_eq!(
-            (w1.len(), b1.len(), w2.len(), b2.len(), w3.len()),
-            (HIDDEN * INPUT, HIDDEN, HIDDEN * HIDDEN, HIDDEN, HIDDEN)
+            (w1.len(), w2.len(), b2.len(), w3.len()),
+            (hidden * INPUT, hidden * hidden, hidden, hidden)
         );
-        let mut w2_columns = vec![0.0; HIDDEN * HIDDEN];
-        for out in 0..HIDDEN {
-            for input in 0..HIDDEN {
-                w2_columns[input * HIDDEN + out] = w2[out * HIDDEN + input];
+        let mut w2_columns = vec![0.0; hidden * hidden];
+        for out in 0..hidden {
+            for input in 0..hidden {
+                w2_columns[input * hidden + out] = w2[out * hidden + input];
             }
         }
         Self {
@@ -52,10 +59,16 @@ impl Mlp {
             b2,
             w3,
             b3,
+            hidden,
             dropout,
-            scratch_h1: vec![0.0; HIDDEN],
-            scratch_h2: vec![0.0; HIDDEN],
+            scratch_h1: vec![0.0; hidden],
+            scratch_h2: vec![0.0; hidden],
         }
+    }
+
+    /// Units of each hidden layer.
+    pub fn hidden(&self) -> usize {
+        self.hidden
     }
 
     /// Dropout probability of training.
@@ -89,7 +102,8 @@ impl Mlp {
     /// W₂ h + b₂ as plain dense dot products, for the reference computations.
     pub(crate) fn layer2_dense(&self, h1: &[f32], z2: &mut [f32]) {
         for (k, z) in z2.iter_mut().enumerate() {
-            *z = dot(&self.w2[k * HIDDEN..(k + 1) * HIDDEN], h1) + self.b2[k];
+            let n = self.hidden;
+            *z = dot(&self.w2[k * n..(k + 1) * n], h1) + self.b2[k];
         }
     }
 
@@ -120,9 +134,10 @@ fn hidden1_body(net: &Mlp, x: &[f32], h1: &mut [f32]) {
 #[inline(always)]
 fn layer2_body(net: &Mlp, h1: &[f32], scale: f32, z2: &mut [f32]) {
     z2.fill(0.0);
+    let n = net.hidden;
     for (j, &h) in h1.iter().enumerate() {
         if h > 0.0 {
-            axpy(z2, h, &net.w2_columns[j * HIDDEN..(j + 1) * HIDDEN]);
+            axpy(z2, h, &net.w2_columns[j * n..(j + 1) * n]);
         }
     }
     for (z, b) in z2.iter_mut().zip(&net.b2) {
