@@ -285,9 +285,13 @@ fn a_fresh_closed_loop_training_reproduces_the_shipped_mlp_cl() {
 }
 
 #[test]
-#[ignore = "about 2 minutes on 2 cores, and exact only on the CPU family that trained it; `cargo test --release --features slipstream/train --test learned -- --ignored`"]
+#[ignore = "about 9 minutes on 2 cores; `cargo test --release --features slipstream/train --test learned -- --ignored`"]
 fn a_fresh_closed_loop_training_reproduces_the_shipped_mlp_r() {
-    fresh_closed_loop_training_equals_the_shipped(&["--reduced"], "mlp-r", learned::SHIPPED_MLP_R);
+    fresh_closed_loop_training_equals_the_shipped(
+        &["--reduced", "--shuffle-window", "copy"],
+        "mlp-r",
+        learned::SHIPPED_MLP_R,
+    );
 }
 
 fn fresh_closed_loop_training_equals_the_shipped(flags: &[&str], name: &str, shipped: &[u8]) {

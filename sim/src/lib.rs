@@ -77,15 +77,34 @@ impl RunConfig {
     }
 }
 
-/// A run that could not start.
+/// A run that could not start. Each names its part and carries the part's error in its text,
+/// not as a source, so that a report of the whole chain says it once.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum SimError {
     #[error("plant: {0}")]
-    Plant(#[from] PlantError),
+    Plant(PlantError),
     #[error("estimator: {0}")]
-    Estimator(#[from] BuildError),
+    Estimator(BuildError),
     #[error("controller: {0}")]
-    Controller(#[from] ControllerError),
+    Controller(ControllerError),
+}
+
+impl From<PlantError> for SimError {
+    fn from(e: PlantError) -> Self {
+        Self::Plant(e)
+    }
+}
+
+impl From<BuildError> for SimError {
+    fn from(e: BuildError) -> Self {
+        Self::Estimator(e)
+    }
+}
+
+impl From<ControllerError> for SimError {
+    fn from(e: ControllerError) -> Self {
+        Self::Controller(e)
+    }
 }
 
 /// The samples of one tick, in the order they were produced.
