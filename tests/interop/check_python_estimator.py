@@ -2,8 +2,8 @@
 
 - the `fixed` example, in lockstep, brakes exactly as `slipstream sim --estimator fixed`;
 - the numpy `rls` example gives every estimate of `dws` within 1e-9 of the stack's own `rls`,
-  and brakes as it does; the `esc` example equals the stack's `esc` on every estimate; the network example (the shipped mlp-cl file, numpy forward pass)
-  brakes as `mlp-cl` to 0.1 %;
+  and brakes as it does; the `esc` example equals the stack's `esc` on every estimate; the network example (the shipped mlp-cl and mlp-r files, numpy forward
+  pass) brakes as `mlp-cl` and `mlp-r` to 0.1 %;
 - the recording's manifest names the command; the package replays a recording through the
   Python `rls` with the RMSE that `slipstream replay` gives for `rls`;
 - one that raises, hangs, prints garbage or is killed: the run stops with an error naming it
@@ -141,16 +141,20 @@ if a is not None:
     same_braking("Python esc brakes as ours", json.loads(theirs.stdout), json.loads(ours.stdout))
 
 # 3b. A PyTorch-style network (the shipped mlp-cl file, numpy forward pass): not the stack's
-# summation order, so close to mlp-cl rather than equal.
-sim = json.loads(run("sim", "--scenario", "dws", "--estimator", "mlp-cl", "--json").stdout)
-out = run("run", "--scenario", "dws", "--estimator", "mlp-cl", "--estimator-cmd", example("mlp.py"), "--no-record", "--json")
-check("the Python network runs in the stack", out.returncode == 0, out.stderr[-2000:])
-if out.returncode == 0:
-    mine = json.loads(out.stdout)
-    gap = abs(mine["stop_distance_m"] / sim["stop_distance_m"] - 1)
-    print(f"     numpy mlp-cl stops in {mine['stop_distance_m']:.4f} m, the stack's in {sim['stop_distance_m']:.4f} m")
-    check("it brakes as the stack's mlp-cl to 0.1 %", gap < 1e-3, gap)
-    check("with its RMSE to 1e-4", abs(mine["rmse"] - sim["rmse"]) < 1e-4, (mine["rmse"], sim["rmse"]))
+# summation order, so close to mlp-cl rather than equal; and the same program on the narrow
+# mlp-r file, whose width it reads from the file.
+models = os.path.join(os.path.dirname(__file__), "..", "..", "models")
+for variant in ("mlp-cl", "mlp-r"):
+    sim = json.loads(run("sim", "--scenario", "dws", "--estimator", variant, "--json").stdout)
+    command = f"{example('mlp.py')} {os.path.join(models, variant + '.safetensors')}"
+    out = run("run", "--scenario", "dws", "--estimator", variant, "--estimator-cmd", command, "--no-record", "--json")
+    check(f"the Python network runs in the stack as {variant}", out.returncode == 0, out.stderr[-2000:])
+    if out.returncode == 0:
+        mine = json.loads(out.stdout)
+        gap = abs(mine["stop_distance_m"] / sim["stop_distance_m"] - 1)
+        print(f"     numpy {variant} stops in {mine['stop_distance_m']:.4f} m, the stack's in {sim['stop_distance_m']:.4f} m")
+        check(f"it brakes as the stack's {variant} to 0.1 %", gap < 1e-3, gap)
+        check("with its RMSE to 1e-4", abs(mine["rmse"] - sim["rmse"]) < 1e-4, (mine["rmse"], sim["rmse"]))
 
 # 4. Broken estimators: a clear error naming the command, nothing lost, nothing left.
 def broken(name, code, expect, kill=None):
