@@ -430,6 +430,11 @@ fn judge(
     })
 }
 
+/// A target given as a count of the 17 suite scenarios, scaled to `n` scenarios.
+fn scaled(of_17: usize, n: usize) -> usize {
+    (of_17 * n).div_ceil(17)
+}
+
 /// Records a claim: its text, how many scenarios it should hold in, and whether it holds in
 /// one (`None` where a variant it needs did not run there).
 type Claim<'a> = dyn FnMut(&str, usize, &dyn Fn(&str) -> Option<bool>) + 'a;
@@ -442,10 +447,9 @@ fn comparisons(rows: &[EvalRow], scenarios: &[String], loop_mode: LoopMode) -> V
         out.extend(judge(scenarios, text, target, holds));
     };
     let n = scenarios.len();
-    let scaled = |of_17: usize| (of_17 * n).div_ceil(17);
     claim(
         "kal has a lower RMSE than mlp-s and mlp-d",
-        scaled(12),
+        scaled(12, n),
         &|s| {
             let (k, a, b) = (
                 row(rows, s, Kal.name())?,
@@ -464,11 +468,10 @@ fn comparisons(rows: &[EvalRow], scenarios: &[String], loop_mode: LoopMode) -> V
 /// The claims about braking, judged in closed loop only.
 fn closed_loop_claims(rows: &[EvalRow], n: usize, claim: &mut Claim<'_>) {
     use VariantCode::*;
-    let scaled = |of_17: usize| (of_17 * n).div_ceil(17);
     for v in [MlpS, MlpD, Kal] {
         claim(
             &format!("{} stops shorter than rls", v.name()),
-            scaled(14),
+            scaled(14, n),
             &|s| {
                 Some(
                     row(rows, s, v.name())?.stop_distance_m

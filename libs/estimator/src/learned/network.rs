@@ -19,8 +19,6 @@ pub struct Mlp {
     pub(crate) b2: Vec<f32>,
     pub(crate) w3: Vec<f32>,
     pub(crate) b3: f32,
-    /// Units of each hidden layer (the length of `b1`).
-    hidden: usize,
     /// Dropout probability the network was trained with (0 for `mlp-s`).
     pub(crate) dropout: f32,
     /// Scratch of the deterministic pass, so it allocates nothing.
@@ -59,7 +57,6 @@ impl Mlp {
             b2,
             w3,
             b3,
-            hidden,
             dropout,
             scratch_h1: vec![0.0; hidden],
             scratch_h2: vec![0.0; hidden],
@@ -68,7 +65,7 @@ impl Mlp {
 
     /// Units of each hidden layer.
     pub fn hidden(&self) -> usize {
-        self.hidden
+        self.b1.len()
     }
 
     /// Dropout probability of training.
@@ -102,7 +99,7 @@ impl Mlp {
     /// W₂ h + b₂ as plain dense dot products, for the reference computations.
     pub(crate) fn layer2_dense(&self, h1: &[f32], z2: &mut [f32]) {
         for (k, z) in z2.iter_mut().enumerate() {
-            let n = self.hidden;
+            let n = self.hidden();
             *z = dot(&self.w2[k * n..(k + 1) * n], h1) + self.b2[k];
         }
     }
@@ -134,7 +131,7 @@ fn hidden1_body(net: &Mlp, x: &[f32], h1: &mut [f32]) {
 #[inline(always)]
 fn layer2_body(net: &Mlp, h1: &[f32], scale: f32, z2: &mut [f32]) {
     z2.fill(0.0);
-    let n = net.hidden;
+    let n = net.hidden();
     for (j, &h) in h1.iter().enumerate() {
         if h > 0.0 {
             axpy(z2, h, &net.w2_columns[j * n..(j + 1) * n]);

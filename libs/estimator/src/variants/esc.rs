@@ -186,12 +186,13 @@ impl OptimalSlipEstimator for ExtremumSeeking {
     fn estimate(&mut self, input: &EstimatorInput) -> RawEstimate {
         let usable = input.valid && input.slip.is_finite() && input.friction.is_finite();
         if usable && input.slip >= LOCKED_SLIP {
-            self.centre -= self.config.rate_per_s * TICK_S;
-            // The lock's pairs would swamp the echoes: start them again once the wheel turns.
-            self.previous = None;
-            self.high_passed = (0.0, 0.0);
-            self.slip_echo = (0.0, 0.0);
-            self.friction_echo = (0.0, 0.0);
+            // The lock's pairs would swamp the echoes: start them again once the wheel turns,
+            // from a lower centre.
+            let centre = self.centre - self.config.rate_per_s * TICK_S;
+            *self = Self {
+                centre,
+                ..Self::new(self.config)
+            };
         } else if usable {
             self.learn(input.tick, input.slip, input.friction);
         } else {
