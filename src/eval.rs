@@ -13,8 +13,8 @@ pub struct EvalArgs {
     #[arg(long, value_delimiter = ',')]
     scenarios: Vec<String>,
     /// Variants, comma separated (default: gt,oracle,fixed,rls,rls-cd,mlp-s,mlp-d,kal,mlp-cl,fuse,
-    /// esc in closed loop, rls,rls-cd,mlp-s,mlp-d,kal,mlp-cl,fuse in open loop, where the
-    /// set point is not tracked and `esc`'s dither excites nothing).
+    /// esc,mlp-r in closed loop, rls,rls-cd,mlp-s,mlp-d,kal,mlp-cl,fuse,mlp-r in open loop, where
+    /// the set point is not tracked and `esc`'s dither excites nothing).
     #[arg(long, value_enum, value_delimiter = ',')]
     estimators: Vec<VariantCode>,
     /// Where the recordings, report.json, report.md and plots/ go.
@@ -59,4 +59,30 @@ pub fn run(args: EvalArgs) -> Result<()> {
         bail!("{} of {} runs failed", report.errors.len(), evaluation.runs);
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::{Args, Command};
+
+    /// The help names the default lists as `default_variants` has them, in order.
+    #[test]
+    fn the_help_lists_the_default_variants() {
+        let command = EvalArgs::augment_args(Command::new("eval"));
+        let help = command
+            .get_arguments()
+            .find(|a| a.get_id() == "estimators")
+            .and_then(|a| a.get_help())
+            .map(|h| h.to_string().split_whitespace().collect::<String>())
+            .unwrap();
+        for mode in [LoopMode::Closed, LoopMode::Open] {
+            let names: Vec<String> = slipstream_eval::default_variants(mode)
+                .iter()
+                .map(|v| v.to_string())
+                .collect();
+            let list = names.join(",");
+            assert!(help.contains(&list), "{mode:?}: {list} not in {help}");
+        }
+    }
 }

@@ -292,4 +292,10 @@ fn fuse_follows_a_sure_fit_and_holds_up_under_heavy_noise() {
         fused < fit - 0.03 * gt && fused < 1.03 * gt,
         "swd ×10: fuse {fused} m, rls-cd {fit} m, gt {gt} m"
     );
+    // sds at 20×: after the change to dry `rls-cd`'s refit first puts the peak near 0; counted
+    // in the fusion, it took the brake half off for a second (1.195× gt's distance). Below
+    // every runway's peak, it is left out (docs/estimators.md#physical-sanity).
+    let gt = distance("sds", VariantCode::Gt, 20.0, 2);
+    let fused = distance("sds", VariantCode::Fuse, 20.0, 2);
+    assert!(fused < 1.06 * gt, "sds ×20: fuse {fused} m, gt {gt} m");
 }

@@ -14,7 +14,7 @@ import math
 import numpy as np
 
 from slipstream_tools.inverse import InverseModel, LowPass
-from slipstream_tools.stack import MAX_PLAUSIBLE_OPTIMAL_SLIP, Estimator, main_of
+from slipstream_tools.stack import Estimator, bounded, main_of
 
 # Decay rates of the exponential regressors.
 RATES = (4.99, 18.43, 65.62)
@@ -141,7 +141,7 @@ class Rls(Estimator):
             self.optimal_slip = self.peaks.peak(self.theta)
             self.sigma = self.peak_sigma()
         # The stack bounds a peak no runway has before its output filter, and so does this.
-        optimal = min(self.optimal_slip, MAX_PLAUSIBLE_OPTIMAL_SLIP)
+        optimal = bounded(self.optimal_slip)
         if self.output is not None:
             optimal = self.output.update(optimal)
         return optimal, self.sigma

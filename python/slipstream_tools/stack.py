@@ -33,9 +33,15 @@ MAX_SUBSCRIBERS = 8
 EVENT_MAX_NOTIFIERS = 8
 EVENT_MAX_LISTENERS = 2
 
-# The largest optimal slip an estimate may offer before it is bounded and flagged implausible,
-# as the stack's own estimators do (docs/estimators.md#physical-sanity).
+# The range of optimal slips some runway has: an estimate outside it is bounded to it and
+# flagged implausible, as the stack's own estimators do (docs/estimators.md#physical-sanity).
+MIN_PLAUSIBLE_OPTIMAL_SLIP = 0.03
 MAX_PLAUSIBLE_OPTIMAL_SLIP = 0.6
+
+
+def bounded(optimal_slip: float) -> float:
+    """λ̂* bounded to the plausible range (a NaN stays NaN)."""
+    return min(max(optimal_slip, MIN_PLAUSIBLE_OPTIMAL_SLIP), MAX_PLAUSIBLE_OPTIMAL_SLIP)
 
 # How long one wait for a wake-up blocks before the loop looks for a termination request.
 IDLE_S = 0.05
@@ -217,8 +223,10 @@ def to_estimate(answer, measurement: samples.Measurement, variant_code: int) -> 
     estimate.t_ns = measurement.t_ns
     estimate.variant = variant_code
     estimate.raw_optimal_slip = estimate.optimal_slip
-    if estimate.valid and estimate.optimal_slip > MAX_PLAUSIBLE_OPTIMAL_SLIP:
-        estimate.optimal_slip = MAX_PLAUSIBLE_OPTIMAL_SLIP
+    if estimate.valid and not (
+        MIN_PLAUSIBLE_OPTIMAL_SLIP <= estimate.optimal_slip <= MAX_PLAUSIBLE_OPTIMAL_SLIP
+    ):
+        estimate.optimal_slip = bounded(estimate.optimal_slip)
         estimate.implausible = 1
     return estimate
 

@@ -14,5 +14,7 @@ pub mod variants;
 
 pub use config::{BuildError, EstimatorConfig};
 pub use inverse::{InverseModel, InverseModelConfig, SlipFriction};
-pub use pipeline::{Bank, Estimator, Rmse, MAX_PLAUSIBLE_OPTIMAL_SLIP};
+pub use pipeline::{
+    plausible, Bank, Estimator, Rmse, MAX_PLAUSIBLE_OPTIMAL_SLIP, MIN_PLAUSIBLE_OPTIMAL_SLIP,
+};
 pub use variants::{EstimatorInput, OptimalSlipEstimator, RawEstimate};

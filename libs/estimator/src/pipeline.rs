@@ -101,6 +101,19 @@ fn input(measurement: &Measurement, pair: &SlipFriction, true_optimal_slip: f64)
 /// The references (`gt`, `oracle`) pass the truth as it is.
 pub const MAX_PLAUSIBLE_OPTIMAL_SLIP: f64 = 0.6;
 
+/// The smallest optimal slip an estimator may offer. The slipperiest named surface (snow) has
+/// its peak at 0.06 and the flattest curve the sweeps draw at 0.035; a fitted peak at the low
+/// end of the range comes from a fit thrown about just after a change of surface (its pairs
+/// few, noisy and all at one slip) and would all but take the brake off. Bounded to this and
+/// flagged `implausible`, as above.
+pub const MIN_PLAUSIBLE_OPTIMAL_SLIP: f64 = 0.03;
+
+/// Whether a variant's λ̂* is one that some runway has: inside
+/// [[`MIN_PLAUSIBLE_OPTIMAL_SLIP`], [`MAX_PLAUSIBLE_OPTIMAL_SLIP`]].
+pub fn plausible(optimal_slip: f64) -> bool {
+    (MIN_PLAUSIBLE_OPTIMAL_SLIP..=MAX_PLAUSIBLE_OPTIMAL_SLIP).contains(&optimal_slip)
+}
+
 /// The estimate sample of tick k from a variant's raw answer, through the output filter.
 #[inline]
 fn output(
@@ -111,11 +124,14 @@ fn output(
     variant: VariantCode,
 ) -> Estimate {
     let reference = matches!(variant, VariantCode::Gt | VariantCode::Oracle);
-    let implausible = !reference && raw.valid && raw.optimal_slip > MAX_PLAUSIBLE_OPTIMAL_SLIP;
+    let implausible =
+        !reference && raw.valid && raw.optimal_slip.is_finite() && !plausible(raw.optimal_slip);
     // What the variant said, bounded or not.
     let unbounded = raw.optimal_slip;
     if implausible {
-        raw.optimal_slip = MAX_PLAUSIBLE_OPTIMAL_SLIP;
+        raw.optimal_slip = raw
+            .optimal_slip
+            .clamp(MIN_PLAUSIBLE_OPTIMAL_SLIP, MAX_PLAUSIBLE_OPTIMAL_SLIP);
     }
     let optimal_slip = match (filter, raw.valid) {
         (Some(filter), true) => filter.update(raw.optimal_slip),
@@ -316,5 +332,41 @@ impl Rmse {
         } else {
             (self.squared_error / self.ticks as f64).sqrt()
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn answered(variant: VariantCode, optimal_slip: f64) -> Estimate {
+        let pair = SlipFriction {
+            slip: 0.1,
+            friction: 0.5,
+            valid: true,
+        };
+        let raw = RawEstimate {
+            optimal_slip,
+            sigma: 0.02,
+            valid: true,
+        };
+        output(&Measurement::default(), &pair, raw, &mut None, variant)
+    }
+
+    #[test]
+    fn a_peak_no_runway_has_is_bounded_flagged_and_kept_as_said() {
+        let low = answered(VariantCode::RlsCd, 0.004);
+        assert_eq!(low.optimal_slip, MIN_PLAUSIBLE_OPTIMAL_SLIP);
+        assert_eq!((low.implausible, low.valid), (1, 1));
+        assert_eq!(low.raw_optimal_slip, 0.004);
+        let high = answered(VariantCode::Rls, 0.97);
+        assert_eq!(high.optimal_slip, MAX_PLAUSIBLE_OPTIMAL_SLIP);
+        assert_eq!((high.implausible, high.raw_optimal_slip), (1, 0.97));
+        let fine = answered(VariantCode::Fuse, 0.12);
+        assert_eq!((fine.optimal_slip, fine.implausible), (0.12, 0));
+        // The references pass the truth as it is.
+        let truth = answered(VariantCode::Gt, 0.004);
+        assert_eq!((truth.optimal_slip, truth.implausible), (0.004, 0));
+        assert!(plausible(0.035) && !plausible(0.02) && !plausible(0.7) && !plausible(f64::NAN));
     }
 }

@@ -1,4 +1,5 @@
 use super::{EstimatorInput, OptimalSlipEstimator, RawEstimate, LOCKED_SLIP};
+use crate::pipeline::{MAX_PLAUSIBLE_OPTIMAL_SLIP, MIN_PLAUSIBLE_OPTIMAL_SLIP};
 use slipstream_schemas::{VariantCode, TICK_S};
 
 /// `esc`: extremum seeking, the model-free scheme of anti-skid practice
@@ -47,7 +48,9 @@ pub struct EscConfig {
     pub rate_per_s: f64,
     /// Slope at which the centre moves at half its fastest speed.
     pub slope_scale: f64,
-    /// Range of the centre.
+    /// Range of the centre. With the dither about it, the set point must stay in the range
+    /// of peaks some runway has (docs/estimators.md#physical-sanity): bounded there, the
+    /// dither's low half would be cut off and its echo would no longer show the slope.
     pub min_slip: f64,
     pub max_slip: f64,
     /// The σ it offers: a constant, as `fixed` (the method has no measure of its own error),
@@ -65,7 +68,7 @@ impl EscConfig {
         memory_ticks: 200.0,
         rate_per_s: 0.3,
         slope_scale: 1.5,
-        min_slip: 0.02,
+        min_slip: 0.045,
         max_slip: 0.5,
         sigma: 0.09,
     };
@@ -87,6 +90,13 @@ impl EscConfig {
             Some(format!(
                 "dither amplitude {} must be in [0, 0.2)",
                 self.amplitude
+            ))
+        } else if !(self.min_slip - self.amplitude >= MIN_PLAUSIBLE_OPTIMAL_SLIP
+            && self.max_slip + self.amplitude <= MAX_PLAUSIBLE_OPTIMAL_SLIP)
+        {
+            Some(format!(
+                "centre range [{}, {}] ± the dither {} must stay inside the plausible optima [{MIN_PLAUSIBLE_OPTIMAL_SLIP}, {MAX_PLAUSIBLE_OPTIMAL_SLIP}]",
+                self.min_slip, self.max_slip, self.amplitude
             ))
         } else if self.period_ticks < 4 {
             Some(format!(
@@ -313,5 +323,11 @@ mod tests {
             ..EscConfig::DEFAULT
         };
         assert!(bad.problem().unwrap().contains("initial slip"));
+        let bad = EscConfig {
+            min_slip: 0.03,
+            initial_slip: 0.03,
+            ..EscConfig::DEFAULT
+        };
+        assert!(bad.problem().unwrap().contains("plausible"), "{bad:?}");
     }
 }

@@ -1,4 +1,5 @@
 use super::{EstimatorInput, OptimalSlipEstimator, RawEstimate};
+use crate::pipeline::MIN_PLAUSIBLE_OPTIMAL_SLIP;
 use slipstream_schemas::VariantCode;
 
 /// `fuse`: two estimators fed the same pairs, their answers weighed by their variances
@@ -94,8 +95,13 @@ impl Fused {
     }
 }
 
+/// A part's answer counts when it is valid and not below every runway's peak: a fit thrown to
+/// the low end of the range just after a change of surface would otherwise pull the fusion
+/// down with it and all but take the brake off. A peak past the top of the range still counts,
+/// as the pipeline bounds it (docs/estimators.md#physical-sanity): the slip rising towards it
+/// is what lets the fit see the curve turn.
 fn usable(e: &RawEstimate) -> bool {
-    e.valid && e.optimal_slip.is_finite()
+    e.valid && e.optimal_slip >= MIN_PLAUSIBLE_OPTIMAL_SLIP
 }
 
 /// The fusion of two raw estimates (see [`Fused`]).
@@ -207,6 +213,11 @@ mod tests {
         assert_eq!(fuse(good, RawEstimate::INVALID), good);
         assert_eq!(fuse(RawEstimate::INVALID, good), good);
         assert!(!fuse(RawEstimate::INVALID, RawEstimate::INVALID).valid);
+        // A part thrown to the low end of the range leaves the other; one past the top counts.
+        assert_eq!(fuse(raw(0.004, 0.01), good), good);
+        assert_eq!(fuse(good, raw(0.01, f64::NAN)), good);
+        let high = fuse(raw(0.9, 0.05), good);
+        assert!((high.optimal_slip - 0.51).abs() < 1e-12, "{high:?}");
         let no_sigma = fuse(raw(0.1, f64::NAN), raw(0.2, 0.05));
         assert!((no_sigma.optimal_slip - 0.15).abs() < 1e-12 && no_sigma.sigma.is_nan());
     }
