@@ -12,7 +12,7 @@ pub enum ModelsCommand {
     /// Check the networks of a folder (as `--models DIR` would use them): tensor names, shapes,
     /// dtype, values, dropout metadata, and an answer on a dry runway's window.
     Check {
-        /// The folder: mlp-s.safetensors, mlp-d.safetensors, mlp-cl.safetensors.
+        /// The folder: mlp-s.safetensors, mlp-d.safetensors, mlp-cl.safetensors, mlp-r.safetensors.
         dir: PathBuf,
         /// Check only the files these variants need, comma separated (default: every learned
         /// variant's).
@@ -55,9 +55,24 @@ pub fn run(command: ModelsCommand) -> Result<()> {
         crate::emit(&checks.iter().map(text).collect::<String>())?;
     }
     let failed = checks.iter().filter(|c| !c.ok()).count();
+    // A folder that holds only some kinds of network is a common case (one retrained): say how
+    // to check just those.
+    let present: Vec<&NetworkCheck> = checks.iter().filter(|c| c.file.exists()).collect();
+    let hint = if estimators.is_empty() && !present.is_empty() && present.len() < checks.len() {
+        let variants: Vec<&str> = present
+            .iter()
+            .flat_map(|c| c.variants.iter().copied())
+            .collect();
+        format!(
+            "; to check only the networks it has, name their variants: --estimators {}",
+            variants.join(",")
+        )
+    } else {
+        String::new()
+    };
     if failed > 0 {
         bail!(
-            "{failed} of {} network files in {} cannot run",
+            "{failed} of {} network files in {} cannot run{hint}",
             checks.len(),
             dir.display()
         );

@@ -139,6 +139,11 @@ def main(slipstream, models_dir, scratch):
     a, b = sim(slipstream, "mlp-s"), sim(slipstream, "mlp-s", other)
     check("…and brakes as the shipped network", "error" not in b and a["stop_distance_m"] == b["stop_distance_m"], f"{b}")
 
+    # The folder holds two of the four kinds: checked whole, the error says how to check those.
+    out = run(slipstream, "models", "check", mine)
+    check("models check of a partial folder names --estimators for what it has",
+          out.returncode != 0 and "--estimators mlp-s,mlp-d,kal" in out.stderr, out.stderr)
+
     # A weight saved as float64 by a careless user.
     spoiled = scratch / "float64"
     spoiled.mkdir(exist_ok=True)
