@@ -31,7 +31,7 @@ pub struct EstimatorConfig {
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum BuildError {
     /// A network was asked of a variant that has none.
-    #[error("estimator variant `{0}` has no network to load; the learned variants are mlp-s, mlp-d, kal, mlp-cl and fuse")]
+    #[error("estimator variant `{0}` has no network to load; the learned variants are mlp-s, mlp-d, kal, mlp-cl, mlp-r and fuse")]
     NoNetwork(VariantCode),
     #[error("fixed set point {0} must be a slip in (0, 1)")]
     FixedSlip(f64),
