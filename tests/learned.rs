@@ -266,6 +266,51 @@ fn training_the_shipped_recipe_is_reproducible_from_its_seed() {
     );
 }
 
+/// What every test run checks of the closed-loop networks' training instead of training them
+/// again: the windows their first round and their validation collect today, driven by
+/// `rls-cd`, `gt` and `fixed`, are those the shipped cards record, byte for byte. A change to
+/// any of those drivers, the plant or the runways (a new bound on the estimate, the guard)
+/// alters them, and then the shipped `mlp-cl` and `mlp-r` are no longer what `slipstream
+/// train --closed-loop` makes: retrain them and ship the new files and cards.
+#[test]
+fn the_closed_loop_networks_first_windows_are_those_their_cards_record() {
+    use slipstream_train::closed_loop::{collect, Collect, Drivers};
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let read = |name: &str| -> serde_json::Value {
+        serde_json::from_str(
+            &std::fs::read_to_string(root.join(format!("models/{name}.card.json"))).unwrap(),
+        )
+        .unwrap()
+    };
+    let range = |v: &serde_json::Value| v[0].as_u64().unwrap()..v[1].as_u64().unwrap();
+    let cards = [read("mlp-cl"), read("mlp-r")];
+    for field in ["spec", "validation_runs"] {
+        assert_eq!(cards[0][field], cards[1][field], "{field}");
+    }
+    assert_eq!(cards[0]["rounds"][0]["runs"], cards[1]["rounds"][0]["runs"]);
+    let spec =
+        slipstream_sweep::Spec::load(&root.join(cards[0]["spec"].as_str().unwrap())).unwrap();
+    let windows = |runs| {
+        collect(&spec, runs, &Drivers::SEED, &Collect::default(), &|| {})
+            .unwrap()
+            .sha256()
+    };
+    let validation = windows(range(&cards[0]["validation_runs"]));
+    let first = windows(range(&cards[0]["rounds"][0]["runs"]));
+    for (name, card) in ["mlp-cl", "mlp-r"].iter().zip(&cards) {
+        assert_eq!(
+            card["validation_sha256"],
+            validation.as_str(),
+            "{name}: validation windows"
+        );
+        assert_eq!(
+            card["rounds"][0]["new_windows_sha256"],
+            first.as_str(),
+            "{name}: round 0's windows"
+        );
+    }
+}
+
 #[test]
 #[ignore = "about 13 minutes on 2 cores; `cargo test --release --features slipstream/train --test learned -- --ignored`"]
 fn a_fresh_training_reproduces_the_shipped_mlp_s() {

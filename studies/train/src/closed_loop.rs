@@ -32,6 +32,14 @@ pub enum Drivers {
     },
 }
 
+impl Drivers {
+    /// The first round's drivers (and the validation runs'): `fixed` spread over a slip of
+    /// 0.03 to 0.35.
+    pub const SEED: Drivers = Drivers::Seed {
+        fixed_slips: [0.03, 0.35],
+    };
+}
+
 /// How the windows of a round are taken.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Collect {

@@ -148,6 +148,21 @@ impl Windows {
         self.targets.is_empty()
     }
 
+    /// SHA-256 of every window, target and curve index, in order (hex): what a training card
+    /// records, so that a change that alters the windows a recipe collects shows without
+    /// training again.
+    pub fn sha256(&self) -> String {
+        use sha2::{Digest, Sha256};
+        let mut hash = Sha256::new();
+        for x in self.inputs.iter().chain(&self.targets) {
+            hash.update(x.to_le_bytes());
+        }
+        for c in &self.curve {
+            hash.update(c.to_le_bytes());
+        }
+        hash.finalize().iter().map(|b| format!("{b:02x}")).collect()
+    }
+
     /// Moves the windows of `other` to the end of these.
     pub fn append(&mut self, mut other: Windows) {
         self.inputs.append(&mut other.inputs);

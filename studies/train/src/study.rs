@@ -183,6 +183,8 @@ pub struct Round {
     pub drivers: String,
     pub runs: [u64; 2],
     pub new_windows: usize,
+    /// [`Windows::sha256`] of the round's new windows.
+    pub new_windows_sha256: String,
     pub windows: usize,
     pub best_epoch: usize,
     pub validation_rmse: f64,
@@ -197,6 +199,8 @@ pub struct ClosedLoopCard {
     pub spec_seed: u64,
     pub validation_runs: [u64; 2],
     pub validation_windows: usize,
+    /// [`Windows::sha256`] of the validation windows.
+    pub validation_sha256: String,
     pub keep_every_sample: u64,
     pub training: TrainConfig,
     /// Whether the pairs inside the training windows were shuffled (validation keeps the live
@@ -328,9 +332,7 @@ pub fn train_closed_loop(args: &ClosedLoopOptions) -> Result<(ClosedLoopCard, Pa
         hidden: kind.hidden(),
         ..TrainConfig::paper(0.0, args.seed)
     };
-    let seed_drivers = Drivers::Seed {
-        fixed_slips: [0.03, 0.35],
-    };
+    let seed_drivers = Drivers::SEED;
     let (validation_runs, validation) = validation_windows(&spec, args.runs, &seed_drivers)?;
     let mut windows = Windows::default();
     let mut rounds = Vec::new();
@@ -342,6 +344,7 @@ pub fn train_closed_loop(args: &ClosedLoopOptions) -> Result<(ClosedLoopCard, Pa
         let new = collect_round(&spec, runs.clone(), &drivers, &format!("round {round}"))?;
         let collect_seconds = started.elapsed().as_secs_f64();
         let new_windows = new.len();
+        let new_windows_sha256 = new.sha256();
         windows.append(new);
         eprintln!(
             "round {round}: {new_windows} new windows driven by {who} ({collect_seconds:.0} s), {} in all",
@@ -358,6 +361,7 @@ pub fn train_closed_loop(args: &ClosedLoopOptions) -> Result<(ClosedLoopCard, Pa
             drivers: who.to_owned(),
             runs: [runs.start, runs.end],
             new_windows,
+            new_windows_sha256,
             windows: windows.len(),
             best_epoch: trained.best_epoch,
             validation_rmse: trained.best_validation_rmse,
@@ -375,6 +379,7 @@ pub fn train_closed_loop(args: &ClosedLoopOptions) -> Result<(ClosedLoopCard, Pa
         spec_seed: spec.seed,
         validation_runs,
         validation_windows: validation.len(),
+        validation_sha256: validation.sha256(),
         keep_every_sample: Collect::default().keep_every,
         training: config,
         shuffle_window: args.shuffle_window,

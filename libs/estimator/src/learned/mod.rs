@@ -80,7 +80,7 @@ impl LearnedConfig {
     pub const MLP_S_SIGMA: f64 = 0.17;
     /// `mlp-cl`'s σ: 96 % of the sweep's ticks.
     pub const MLP_CL_SIGMA: f64 = 0.11;
-    /// `mlp-r`'s σ: `mlp-cl`'s, which holds λ* on 95.7 % of the sweep's ticks for `mlp-r` too.
+    /// `mlp-r`'s σ: `mlp-cl`'s, which holds λ* on 95 % of the sweep's ticks for `mlp-r` too.
     pub const MLP_R_SIGMA: f64 = Self::MLP_CL_SIGMA;
 }
 

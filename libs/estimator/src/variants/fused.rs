@@ -29,10 +29,10 @@ pub struct FuseConfig {
 }
 
 impl FuseConfig {
-    /// `mlp-cl` enters the fusion with σ 0.5, not its calibrated 0.11
+    /// `mlp-cl` enters the fusion with σ 0.7, not its calibrated 0.11
     /// (docs/estimators.md#fuse: its error is a bias that lasts, not noise that averages out).
     pub const DEFAULT: Self = Self {
-        second_sigma: Some(0.5),
+        second_sigma: Some(0.7),
         probe: Probe::DEFAULT,
     };
 }
