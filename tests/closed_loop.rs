@@ -140,17 +140,19 @@ fn open_loop_torque_holds_on_the_initial_surface_and_locks_after_a_drop() {
 
 /// `mlp-cl` learned from braking that never locks; in open loop, where the constant torque
 /// locks the wheel after a drop in grip, it holds its answer instead of reading the locked
-/// wheel's pairs as a peak no runway has (docs/estimators.md#learned-variants).
+/// wheel's pairs as a peak no runway has (docs/estimators.md#learned-variants). Held, its
+/// RMSE meets issue 21's open-loop target (at most 0.1 on every suite scenario); read, the
+/// locked pairs throw it far off.
 #[test]
 fn mlp_cl_holds_through_a_locked_wheel_in_open_loop() {
-    for (name, bound) in [("dsd", 0.07), ("dws", 0.1), ("ds", 0.11)] {
+    for name in ["dsd", "dws", "ds"] {
         let mut held = config(name, VariantCode::MlpCl);
         held.loop_mode = Some(LoopMode::Open);
         let mut free = held.clone();
         free.estimator.learned.hold_when_locked = false;
         let (held, free) = (run(&held).unwrap(), run(&free).unwrap());
         assert!(held.wheel_locked, "{name}: {held:?}");
-        assert!(held.rmse <= bound, "{name}: RMSE {} held", held.rmse);
+        assert!(held.rmse <= 0.1, "{name}: RMSE {} held", held.rmse);
         assert!(
             free.rmse > 0.15,
             "{name}: RMSE {} without holding",
