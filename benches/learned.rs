@@ -2,7 +2,7 @@
 //! kernels beside a general framework's dense batch of 100 MC-dropout passes, in one run.
 
 use slipstream_estimator::learned::{
-    self, dense_mc_dropout, McDropout, ModelSource, NetworkKind, INPUT,
+    self, dense_mc_dropout, passes_reference, McDropout, ModelSource, NetworkKind, INPUT,
 };
 use slipstream_train::candle_core::{self, Device, Tensor};
 use slipstream_train::candle_nn;
@@ -123,7 +123,29 @@ fn main() {
     });
     println!(
         "{:<44} {:>10} {:>10}",
-        "mlp-d kernel (S = 100, shared work)", p50, p99
+        "mlp-d kernel (S = 100, masks drawn)", p50, p99
+    );
+    // As in a sweep: the masks of estimate k read from the stream every run of the process
+    // shares, drawn by the first run (here the warm-up over every window).
+    learned::share_masks_across_runs();
+    let mut shared = McDropout::new(&dropout, 100, 1).unwrap();
+    for w in &all {
+        shared.run(&dropout, w);
+    }
+    shared.reseed(1);
+    let (p50, p99) = time_each(&all, |w| {
+        black_box(shared.run(&dropout, black_box(w)));
+    });
+    println!(
+        "{:<44} {:>10} {:>10}",
+        "mlp-d kernel, masks read (batch processes)", p50, p99
+    );
+    let (p50, p99) = time_each(&all, |w| {
+        black_box(passes_reference(&dropout, black_box(w), 100, 1));
+    });
+    println!(
+        "{:<44} {:>10} {:>10}",
+        "mlp-d one pass at a time (S = 100)", p50, p99
     );
     let few = &all[..300];
     let (p50, p99) = time_each(few, |w| {

@@ -97,6 +97,9 @@ fn main() -> ExitCode {
 }
 
 fn run(cli: Cli) -> Result<()> {
+    // The estimators this process runs are batch ones (the stack's run in processes of their
+    // own): their MC-dropout masks are drawn once and read by every run, the same bits faster.
+    slipstream_estimator::learned::share_masks_across_runs();
     match cli.command {
         Command::Sim(args) => sim(args),
         Command::Run(args) => run_stack(args),

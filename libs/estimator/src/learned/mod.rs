@@ -9,13 +9,15 @@ mod delay_line;
 mod denormals;
 mod dropout;
 mod kalman;
+mod masks;
 mod model;
 mod network;
 
 pub use delay_line::DelayLine;
 pub use denormals::FlushToZero;
-pub use dropout::{dense_mc_dropout, GapSampler, McDropout, McEstimate};
+pub use dropout::{dense_mc_dropout, passes_reference, GapSampler, McDropout, McEstimate};
 pub use kalman::{KalmanConfig, KalmanModel, SlipKalman};
+pub use masks::share_masks_across_runs;
 pub use model::{
     flush_subnormals, load, load_file, parse, ModelError, ModelSource, NetworkKind, SHIPPED_MLP_CL,
     SHIPPED_MLP_D, SHIPPED_MLP_R, SHIPPED_MLP_S,
