@@ -236,8 +236,7 @@ impl McDropout {
     /// S stochastic passes on `x`.
     pub fn run(&mut self, net: &Mlp, x: &[f32]) -> McEstimate {
         let _flush = super::FlushToZero::new();
-        net.hidden1(x, &mut self.h1[..]);
-        net.layer2(&self.h1[..], 1.0 / self.keep, &mut self.base[..HIDDEN]);
+        self.shared_layers(net, x);
         let stream = self.shared.clone();
         let mut masks = self.masks(stream.as_deref());
         self.estimate += 1;
@@ -247,6 +246,12 @@ impl McDropout {
             return unsafe { passes_avx2(self, net, &mut masks) };
         }
         passes_body(self, net, &mut masks)
+    }
+
+    /// What every pass shares: h₁ and the undropped layer-2 input.
+    fn shared_layers(&mut self, net: &Mlp, x: &[f32]) {
+        net.hidden1(x, &mut self.h1[..]);
+        net.layer2(&self.h1[..], 1.0 / self.keep, &mut self.base[..HIDDEN]);
     }
 
     /// This estimate's masks: read from the shared stream while it reaches, drawn here after.
@@ -409,8 +414,8 @@ fn passes_body(mc: &mut McDropout, net: &Mlp, masks: &mut Masks) -> McEstimate {
     McEstimate::of_sums(sum, sum_sq, mc.passes)
 }
 
-/// The passes one at a time, as the kernel computed them before its loops were turned round:
-/// the reference it must equal bit for bit.
+/// The passes one at a time, drawing as they go, as the kernel computed them before it was made
+/// faster: the reference it must equal bit for bit.
 pub fn passes_reference(net: &Mlp, x: &[f32], passes: usize, seed: u64) -> McEstimate {
     let _flush = super::FlushToZero::new();
     let keep = 1.0 - net.dropout();
@@ -604,8 +609,7 @@ pub(crate) mod tests {
                     let portable = {
                         let mut mc = McDropout::new(net, passes, seed).unwrap();
                         let _flush = crate::learned::FlushToZero::new();
-                        net.hidden1(x, &mut mc.h1[..]);
-                        net.layer2(&mc.h1[..], 1.0 / mc.keep, &mut mc.base[..HIDDEN]);
+                        mc.shared_layers(net, x);
                         passes_body(&mut mc, net, &mut Masks::Drawn)
                     };
                     let reference = passes_reference(net, x, passes, seed);
@@ -619,9 +623,8 @@ pub(crate) mod tests {
                 }
             }
         }
-        // One kernel over consecutive windows draws on from where it stopped, as the reference
-        // does when given the same stream: two windows in a row against one window of twice
-        // the passes would differ, so compare a kernel's second answer with a fresh one's.
+        // One kernel over consecutive windows draws on from where it stopped: its second answer
+        // is not a freshly seeded kernel's.
         let (net, xs) = &cases[0];
         let mut mc = McDropout::new(net, 100, 5).unwrap();
         let first = mc.run(net, &xs[0]);

@@ -140,36 +140,16 @@ impl Mlp {
     }
 }
 
-/// relu(W₁x + b₁), eight rows at a time: each row's sum is [`dot`]'s, operation for
-/// operation (so the result is the same to the bit), but eight rows' accumulators advance
-/// together, where one row alone waits on its own additions.
+/// relu(W₁x + b₁), row by row.
 #[inline(always)]
 fn hidden1_body(net: &Mlp, x: &[f32], h1: &mut [f32]) {
-    const CHUNKS: usize = INPUT / LANES;
-    let rows = h1.len();
-    let grouped = rows - rows % LANES;
-    for (group, out) in h1[..grouped].chunks_exact_mut(LANES).enumerate() {
-        let w = &net.w1[group * LANES * INPUT..(group + 1) * LANES * INPUT];
-        let mut acc = [[0.0f32; LANES]; LANES];
-        for c in 0..CHUNKS {
-            let xs = &x[c * LANES..(c + 1) * LANES];
-            for (r, acc) in acc.iter_mut().enumerate() {
-                let ws = &w[r * INPUT + c * LANES..r * INPUT + (c + 1) * LANES];
-                for i in 0..LANES {
-                    acc[i] += ws[i] * xs[i];
-                }
-            }
-        }
-        for (r, (h, acc)) in out.iter_mut().zip(&acc).enumerate() {
-            let mut tail = 0.0;
-            for i in CHUNKS * LANES..INPUT {
-                tail += w[r * INPUT + i] * x[i];
-            }
-            let b = net.b1[group * LANES + r];
-            *h = (reduce(acc) + tail + b).max(0.0);
-        }
-    }
-    for (j, h) in h1.iter_mut().enumerate().skip(grouped) {
+    hidden1_rows(net, x, h1, 0);
+}
+
+/// Rows `first..first + h1.len()` of relu(W₁x + b₁), each by [`dot`].
+#[inline(always)]
+fn hidden1_rows(net: &Mlp, x: &[f32], h1: &mut [f32], first: usize) {
+    for (j, h) in (first..).zip(h1.iter_mut()) {
         *h = (dot(&net.w1[j * INPUT..(j + 1) * INPUT], x) + net.b1[j]).max(0.0);
     }
 }
@@ -188,9 +168,10 @@ fn layer2_body(net: &Mlp, h1: &[f32], scale: f32, z2: &mut [f32]) {
     }
 }
 
-/// [`hidden1_body`] in AVX2 intrinsics, the same operations on the same values (the compiler
-/// does not vectorise the portable version across rows): eight rows' accumulators in eight
-/// registers, their sums taken as [`reduce`] takes them by a 128-bit add and two horizontal
+/// [`hidden1_body`] in AVX2 intrinsics, eight rows at a time: each row's sum keeps [`dot`]'s
+/// operations and their order (so the result is the same to the bit), but eight rows'
+/// accumulators advance together in eight registers, where one row alone waits on its own
+/// additions; their sums taken as [`reduce`] takes them by a 128-bit add and two horizontal
 /// adds, the tail from a transposed copy of W₁'s last columns.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
@@ -243,9 +224,7 @@ fn hidden1_avx2(net: &Mlp, x: &[f32], h1: &mut [f32]) {
             _mm256_storeu_ps(h1[g..g + LANES].as_mut_ptr(), h);
         }
     }
-    for (j, h) in h1.iter_mut().enumerate().skip(grouped) {
-        *h = (dot(&net.w1[j * INPUT..(j + 1) * INPUT], x) + net.b1[j]).max(0.0);
-    }
+    hidden1_rows(net, x, &mut h1[grouped..], grouped);
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -266,7 +245,7 @@ pub(crate) fn axpy(y: &mut [f32], c: f32, x: &[f32]) {
 pub(crate) const LANES: usize = 8;
 
 /// Dot product with eight independent accumulators, so that it vectorises. The kernels that
-/// reorder this work for speed ([`hidden1_body`], MC dropout's passes) keep its operations and
+/// reorder this work for speed ([`hidden1_avx2`], MC dropout's passes) keep its operations and
 /// their order for every output, so that they give the same bits.
 #[inline(always)]
 pub(crate) fn dot(a: &[f32], b: &[f32]) -> f32 {
