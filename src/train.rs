@@ -3,7 +3,7 @@
 
 use anyhow::Result;
 use slipstream_train::study::{self, ClosedLoopOptions, PaperOptions};
-use slipstream_train::WindowShuffle;
+use slipstream_train::{Keep, SplitRule, WindowShuffle};
 use std::path::PathBuf;
 
 #[derive(clap::Args)]
@@ -41,6 +41,16 @@ pub struct TrainArgs {
     /// and once shuffled) or `half` (every other window shuffled).
     #[arg(long, value_name = "HOW", num_args = 0..=1, default_missing_value = "all")]
     shuffle_window: Option<WindowShuffle>,
+    /// How the diagonal's curves are split: `blocks` (the default: a validation and a test
+    /// curve drawn from each block, both end curves trained) or `spaced` (the authors' dataset:
+    /// every third curve from the first held out, so the snow-like end curve is a test curve).
+    #[arg(long, value_name = "RULE", conflicts_with = "closed_loop")]
+    split: Option<SplitRule>,
+    /// Which epoch's weights to keep: `best` (the default: the lowest validation RMSE) or
+    /// `last` (the authors' code keeps a fixed checkpoint, epoch 90 counted from 0: `--epochs
+    /// 91 --keep last`).
+    #[arg(long, value_name = "EPOCH", conflicts_with = "closed_loop")]
+    keep: Option<Keep>,
     /// With --closed-loop: new runways per round.
     #[arg(long, default_value_t = 200, requires = "closed_loop")]
     runs: u64,
@@ -79,6 +89,8 @@ pub fn train(args: TrainArgs) -> Result<()> {
         batch_size: args.batch_size,
         weight_decay: args.weight_decay,
         shuffle_window: args.shuffle_window.unwrap_or_default(),
+        split: args.split.unwrap_or_default(),
+        keep: args.keep.unwrap_or_default(),
     })?;
     println!(
         "learning report (RMSE of λ̂* per window; mlp-d: mean of {} MC passes)",

@@ -33,6 +33,44 @@ pub struct DatasetConfig {
     /// the option).
     #[serde(skip_serializing_if = "WindowShuffle::is_off")]
     pub shuffle_window: WindowShuffle,
+    /// How the curves are split into training, validation and test.
+    #[serde(skip_serializing_if = "SplitRule::is_blocks")]
+    pub split: SplitRule,
+}
+
+/// How the diagonal's curves are split (docs/learning.md#split).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SplitRule {
+    /// One validation and one test curve drawn at random from each block of the diagonal; the
+    /// two end curves always train.
+    #[default]
+    Blocks,
+    /// Held-out curves evenly spaced along the diagonal from its first curve, test and
+    /// validation taking turns, no randomness: the rule of the authors' dataset builder, which
+    /// holds out the snow-like end curve 0 for test.
+    Spaced,
+}
+
+impl SplitRule {
+    pub fn is_blocks(&self) -> bool {
+        *self == Self::Blocks
+    }
+}
+
+impl std::str::FromStr for SplitRule {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "blocks" => Ok(Self::Blocks),
+            "spaced" => Ok(Self::Spaced),
+            other => Err(format!(
+                "unknown split `{other}`: use blocks (a validation and a test curve drawn from \
+                 each block of the diagonal, the ends trained) or spaced (held-out curves evenly \
+                 spaced from the first, as the authors' dataset)"
+            )),
+        }
+    }
 }
 
 /// How the pairs inside the training windows are ordered (docs/learning.md#training-recipe).
@@ -100,6 +138,7 @@ impl Default for DatasetConfig {
             validation_curves: 5,
             seed: 1,
             shuffle_window: WindowShuffle::Off,
+            split: SplitRule::Blocks,
         }
     }
 }
@@ -235,7 +274,13 @@ impl DatasetConfig {
     /// Generates the dataset; the same configuration gives the same bytes.
     pub fn generate(&self) -> Dataset {
         let mut rng = StdRng::seed_from_u64(self.seed);
-        let split = self.split(&mut rng);
+        // The block split draws from the generator even when another rule is used, so that the
+        // noise is the same under either rule.
+        let blocks = self.split(&mut rng);
+        let split = match self.split {
+            SplitRule::Blocks => blocks,
+            SplitRule::Spaced => self.spaced_split(),
+        };
 
         // Noise is drawn per curve in a fixed order (diagonal, then D, W, S) so that a curve's
         // windows do not depend on the split.
@@ -310,6 +355,34 @@ impl DatasetConfig {
         let train = (0..self.curves)
             .filter(|c| !validation.contains(c) && !test.contains(c))
             .collect();
+        Split {
+            train,
+            validation,
+            test,
+        }
+    }
+
+    /// The authors' rule: every `curves / held-out`-th curve from curve 0 is held out, the
+    /// middle ones returned to training until as many remain as are held out, and the held-out
+    /// curves go to test and validation in turn, test first.
+    fn spaced_split(&self) -> Split {
+        let held_out = self.curves - self.train_curves;
+        let test_curves = held_out - self.validation_curves;
+        let step = (self.curves / held_out.max(1)).max(1);
+        let mut picked: Vec<usize> = (0..self.curves).step_by(step).collect();
+        while picked.len() > held_out {
+            picked.remove(picked.len() / 2);
+        }
+        let turn = (held_out / test_curves.max(1)).max(1);
+        let (mut validation, mut test) = (Vec::new(), Vec::new());
+        for (k, &c) in picked.iter().enumerate() {
+            if k % turn == 0 && test.len() < test_curves {
+                test.push(c);
+            } else {
+                validation.push(c);
+            }
+        }
+        let train = (0..self.curves).filter(|c| !picked.contains(c)).collect();
         Split {
             train,
             validation,
@@ -497,5 +570,46 @@ mod tests {
         // Held-out curves are inside the trained range.
         assert!(d.split.train.contains(&0) && d.split.train.contains(&34));
         assert_eq!((d.split.validation.len(), d.split.test.len()), (5, 5));
+    }
+
+    #[test]
+    fn the_spaced_split_is_the_authors_and_keeps_the_noise() {
+        let blocks = DatasetConfig::default();
+        let spaced = DatasetConfig {
+            split: SplitRule::Spaced,
+            ..blocks.clone()
+        };
+        let d = spaced.generate();
+        // The curves of the authors' dataset (35 curves, 5 validation, 5 test).
+        assert_eq!(d.split.test, [0, 6, 12, 24, 30]);
+        assert_eq!(d.split.validation, [3, 9, 21, 27, 33]);
+        assert_eq!(d.split.train.len(), 25);
+        assert!(d.split.train.contains(&34) && !d.split.train.contains(&0));
+        assert_eq!(
+            (d.train.len(), d.validation.len(), d.test.len()),
+            (23_775, 4_755, 4_755)
+        );
+        // The seed moves nothing: no draw.
+        assert_eq!(
+            DatasetConfig { seed: 7, ..spaced }.generate().split,
+            d.split
+        );
+        // A curve's windows are the same under either rule (the same noise).
+        let b = blocks.generate();
+        let first = |w: &Windows, curve: u16| {
+            let i = w
+                .curve
+                .iter()
+                .position(|&c| c == curve)
+                .expect("curve present");
+            w.input(i).to_vec()
+        };
+        assert_eq!(first(&d.train, 34), first(&b.train, 34));
+        assert_eq!(d.dry, b.dry);
+        assert_eq!("spaced".parse::<SplitRule>(), Ok(SplitRule::Spaced));
+        assert!("random"
+            .parse::<SplitRule>()
+            .unwrap_err()
+            .contains("`random`"));
     }
 }

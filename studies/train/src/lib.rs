@@ -14,8 +14,8 @@ mod report;
 pub mod study;
 mod trainer;
 
-pub use dataset::{Dataset, DatasetConfig, Split, WindowShuffle, Windows};
+pub use dataset::{Dataset, DatasetConfig, Split, SplitRule, WindowShuffle, Windows};
 pub use report::{evaluate, Card, LearningRow};
 pub use trainer::{
-    framework_forward, train, train_on, EpochReport, TrainConfig, TrainError, Trained,
+    framework_forward, train, train_on, EpochReport, Keep, TrainConfig, TrainError, Trained,
 };

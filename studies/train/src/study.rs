@@ -4,8 +4,8 @@
 
 use crate::closed_loop::{self, Collect, Drivers};
 use crate::{
-    evaluate, Card, Dataset, DatasetConfig, EpochReport, LearningRow, TrainConfig, WindowShuffle,
-    Windows,
+    evaluate, Card, Dataset, DatasetConfig, EpochReport, Keep, LearningRow, SplitRule, TrainConfig,
+    WindowShuffle, Windows,
 };
 use anyhow::{Context, Result};
 use indicatif::ProgressBar;
@@ -64,6 +64,8 @@ pub struct PaperOptions {
     pub batch_size: Option<usize>,
     pub weight_decay: Option<f64>,
     pub shuffle_window: WindowShuffle,
+    pub split: SplitRule,
+    pub keep: Keep,
 }
 
 impl PaperOptions {
@@ -82,7 +84,7 @@ impl PaperOptions {
 fn describe(dataset: &Dataset) -> String {
     let config = &dataset.config;
     format!(
-        "dataset: {} curves × {} windows → train {} / validation {} / test {}; D, W, S {} each{}",
+        "dataset: {} curves × {} windows → train {} / validation {} / test {}; D, W, S {} each{}{}",
         config.curves,
         config.windows_per_curve(),
         dataset.train.len(),
@@ -94,6 +96,11 @@ fn describe(dataset: &Dataset) -> String {
             WindowShuffle::All => "; training windows shuffled",
             WindowShuffle::Copy => "; training windows in order and once more shuffled",
             WindowShuffle::Half => "; every other training window shuffled",
+        },
+        match config.split {
+            SplitRule::Blocks => "",
+            SplitRule::Spaced =>
+                "; held-out curves evenly spaced from curve 0 (the authors' split)",
         }
     )
 }
@@ -108,6 +115,7 @@ pub fn train_paper(args: &PaperOptions) -> Result<(Card, PathBuf)> {
     let dataset_config = DatasetConfig {
         seed: args.seed,
         shuffle_window: args.shuffle_window,
+        split: args.split,
         ..DatasetConfig::default()
     };
     let dataset = dataset_config.generate();
@@ -123,6 +131,7 @@ pub fn train_paper(args: &PaperOptions) -> Result<(Card, PathBuf)> {
             epochs,
             batch_size: args.batch_size.unwrap_or(paper.batch_size),
             weight_decay: args.weight_decay.unwrap_or(paper.weight_decay),
+            keep: args.keep,
             ..paper
         };
         let (bar, report) = epoch_progress(name, config.epochs);

@@ -25,6 +25,40 @@ pub struct TrainConfig {
     /// Units of each hidden layer (the paper's 250, left out of a card).
     #[serde(skip_serializing_if = "is_paper_width")]
     pub hidden: usize,
+    /// Which epoch's weights are kept (the best on validation unless said otherwise).
+    #[serde(skip_serializing_if = "Keep::is_best")]
+    pub keep: Keep,
+}
+
+/// Which epoch's weights a training keeps.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Keep {
+    /// The epoch with the lowest validation RMSE.
+    #[default]
+    Best,
+    /// The last epoch, whatever its validation RMSE (the authors' code keeps a fixed
+    /// checkpoint: epoch 90 of 100, counted from 0, so `--epochs 91 --keep last`).
+    Last,
+}
+
+impl Keep {
+    pub fn is_best(&self) -> bool {
+        *self == Self::Best
+    }
+}
+
+impl std::str::FromStr for Keep {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "best" => Ok(Self::Best),
+            "last" => Ok(Self::Last),
+            other => Err(format!(
+                "unknown epoch to keep `{other}`: use best (the lowest validation RMSE) or last"
+            )),
+        }
+    }
 }
 
 fn is_paper_width(hidden: &usize) -> bool {
@@ -42,6 +76,7 @@ impl TrainConfig {
             dropout,
             seed,
             hidden: HIDDEN,
+            keep: Keep::Best,
         }
     }
 }
@@ -63,7 +98,8 @@ pub struct EpochReport {
 pub struct Trained {
     /// The safetensors file (tensors `fc1.weight` … `fc3.bias`, metadata `dropout`).
     pub safetensors: Vec<u8>,
-    /// Epoch whose weights were kept: the one with the lowest validation RMSE.
+    /// Epoch whose weights were kept: the one with the lowest validation RMSE, or the last
+    /// (see [`Keep`]).
     pub best_epoch: usize,
     pub best_validation_rmse: f64,
     pub seconds: f64,
@@ -198,7 +234,8 @@ pub fn train(
     train_on(&dataset.train, &dataset.validation, config, progress)
 }
 
-/// Trains one network on `train`, keeping the epoch with the lowest RMSE on `validation`.
+/// Trains one network on `train`, keeping the epoch with the lowest RMSE on `validation` (or
+/// the epoch `config.keep` names).
 pub fn train_on(
     train: &Windows,
     validation: &Windows,
@@ -231,7 +268,11 @@ pub fn train_on(
             &device,
         )?;
         let validation_rmse = rmse(&net, validation, &device)?;
-        if validation_rmse < best.0 {
+        let last = epoch == config.epochs;
+        if match config.keep {
+            Keep::Best => validation_rmse < best.0,
+            Keep::Last => last,
+        } {
             best = (validation_rmse, epoch, net.snapshot()?);
         }
         progress(&EpochReport {
@@ -438,6 +479,14 @@ mod tests {
         let mut epochs = Vec::new();
         let trained = train(&dataset, &config, |r| epochs.push(*r)).unwrap();
         assert_eq!(epochs.len(), 3);
+        let lowest = epochs
+            .iter()
+            .min_by(|a, b| a.validation_rmse.total_cmp(&b.validation_rmse))
+            .unwrap();
+        assert_eq!(
+            (trained.best_epoch, trained.best_validation_rmse),
+            (lowest.epoch, lowest.validation_rmse)
+        );
         let mean = dataset.train.mean_target();
         let bar = dataset.validation.rmse_of_mean(mean);
         assert!(
@@ -461,6 +510,36 @@ mod tests {
                 "row {i}: kernel {got} vs candle {expected}"
             );
         }
+    }
+
+    #[test]
+    fn keep_last_keeps_the_last_epoch_whatever_its_validation() {
+        let dataset = DatasetConfig::default().generate();
+        let config = TrainConfig {
+            epochs: 2,
+            keep: Keep::Last,
+            ..TrainConfig::paper(0.0, 5)
+        };
+        let mut epochs = Vec::new();
+        let trained = train(&dataset, &config, |r| epochs.push(*r)).unwrap();
+        assert_eq!(trained.best_epoch, 2);
+        assert_eq!(trained.best_validation_rmse, epochs[1].validation_rmse);
+        let best = train(
+            &dataset,
+            &TrainConfig {
+                keep: Keep::Best,
+                ..config.clone()
+            },
+            |_| {},
+        )
+        .unwrap();
+        // Same seed, same epochs: the files differ only if the first epoch was the better.
+        assert_eq!(
+            best.safetensors == trained.safetensors,
+            epochs[1].validation_rmse < epochs[0].validation_rmse
+        );
+        assert_eq!("last".parse::<Keep>(), Ok(Keep::Last));
+        assert!("final".parse::<Keep>().unwrap_err().contains("`final`"));
     }
 
     #[test]
