@@ -24,6 +24,11 @@ fn card_dataset(card: &serde_json::Value) -> (u64, slipstream_train::Dataset) {
             .get("shuffle_window")
             .map(|v| serde_json::from_value(v.clone()).expect("card: dataset.shuffle_window"))
             .unwrap_or_default(),
+        // Absent means the block split.
+        split: card["dataset"]
+            .get("split")
+            .map(|v| serde_json::from_value(v.clone()).expect("card: dataset.split"))
+            .unwrap_or_default(),
         ..DatasetConfig::default()
     }
     .generate();
