@@ -489,6 +489,22 @@ fn eval_sets_another_folders_networks_beside_ours() {
         md.contains("mlp-s better than mlp-s@other by more than 0.5 % in"),
         "{md}"
     );
+    // How far ours is behind theirs, from the two distances.
+    let ours = report["rows"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|r| r["estimator"] == "mlp-s")
+        .unwrap();
+    let lag = ours["stop_distance_m"].as_f64().unwrap()
+        / theirs["stop_distance_m"].as_f64().unwrap()
+        - 1.0;
+    let said = if lag >= 5e-5 {
+        format!("mlp-s at most {:+.2} % behind, on d.", 100.0 * lag)
+    } else {
+        "mlp-s behind on none (to 0.01 %).".to_owned()
+    };
+    assert!(md.contains(&said), "{said} not in {md}");
     // A folder without the networks is refused before any run, naming the file.
     std::fs::create_dir_all(cwd.join("empty")).unwrap();
     let out = run(args("empty"));

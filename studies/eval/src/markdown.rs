@@ -83,7 +83,8 @@ fn locks(report: &Report) -> String {
 }
 
 /// Closed loop with `--compare-models`: each learned variant's stop distance / gt's on our
-/// weights and on the compared ones, per scenario, and where each is better by more than 0.5 %.
+/// weights and on the compared ones, per scenario, where each is better by more than 0.5 %, and
+/// how far ours is behind at most.
 fn against_compared(report: &Report) -> String {
     let pairs: Vec<(&String, &String)> = report
         .estimators
@@ -108,6 +109,8 @@ fn against_compared(report: &Report) -> String {
     }
     let mut table = Table::left(header);
     let mut tally = vec![(0usize, 0usize, 0usize); pairs.len()];
+    // Per pair, where ours is furthest behind theirs: (ours / theirs − 1, scenario).
+    let mut behind: Vec<Option<(f64, &String)>> = vec![None; pairs.len()];
     for s in &report.scenarios {
         let Some(gt) = report.run(s, "gt") else {
             continue;
@@ -124,6 +127,10 @@ fn against_compared(report: &Report) -> String {
                 tally[i].2 += 1;
                 tally[i].0 += usize::from(a < b * 0.995);
                 tally[i].1 += usize::from(b < a * 0.995);
+                let lag = a / b - 1.0;
+                if behind[i].is_none_or(|(worst, _)| lag > worst) {
+                    behind[i] = Some((lag, s));
+                }
             }
             let show = |x: Option<f64>, bold: bool| {
                 x.map_or("–".to_owned(), |x| {
@@ -142,10 +149,17 @@ fn against_compared(report: &Report) -> String {
     }
     md += &table.render();
     md.push('\n');
-    for ((ours, theirs), (a, b, of)) in pairs.iter().zip(&tally) {
+    for (((ours, theirs), (a, b, of)), behind) in pairs.iter().zip(&tally).zip(&behind) {
+        let lag = match behind {
+            // Behind by less than 0.005 % is level at the precision printed.
+            Some((lag, s)) if *lag >= 5e-5 => {
+                format!("{ours} at most {:+.2} % behind, on {s}", 100.0 * lag)
+            }
+            _ => format!("{ours} behind on none (to 0.01 %)"),
+        };
         let _ = writeln!(
             md,
-            "- {ours} better than {theirs} by more than 0.5 % in {a} of {of} scenarios; {theirs} better in {b}."
+            "- {ours} better than {theirs} by more than 0.5 % in {a} of {of} scenarios; {theirs} better in {b}; {lag}."
         );
     }
     md
