@@ -363,3 +363,48 @@ fn fresh_closed_loop_training_equals_the_shipped(flags: &[&str], name: &str, shi
     );
     std::fs::remove_dir_all(&out).unwrap();
 }
+
+/// In a process that shares its MC-dropout masks, a kernel reseeded to another seed reads the
+/// stream of that seed at the network's own drop rate: it answers as a fresh kernel of that
+/// seed does, to the bit. (Every kernel of this test binary shares its masks from here on,
+/// which by design changes no answer.)
+#[test]
+fn a_kernel_reseeded_to_another_seed_reads_that_seeds_masks() {
+    learned::share_masks_across_runs();
+    let net = learned::load(NetworkKind::Dropout, &ModelSource::Shipped).unwrap();
+    let window: Vec<f32> = (0..learned::INPUT / 2)
+        .flat_map(|i| {
+            let slip = 0.02 + 0.003 * i as f32;
+            [slip, 0.9 * (1.0 - (-25.0 * slip).exp()) - 0.4 * slip]
+        })
+        .collect();
+    for (passes, seed) in [(100, 2), (7, 9), (2, 11)] {
+        let mut mc = McDropout::new(&net, passes, 1).unwrap();
+        mc.run(&net, &window);
+        mc.reseed(seed);
+        let bits = |e: learned::McEstimate| (e.mean.to_bits(), e.variance.to_bits());
+        for k in 0..3 {
+            let fresh = {
+                let mut m = McDropout::new(&net, passes, seed).unwrap();
+                (0..k).for_each(|_| {
+                    m.run(&net, &window);
+                });
+                m.run(&net, &window)
+            };
+            let reseeded = mc.run(&net, &window);
+            assert_eq!(
+                bits(reseeded),
+                bits(fresh),
+                "{passes} passes, seed {seed}, estimate {k}"
+            );
+        }
+        assert_eq!(
+            bits(
+                McDropout::new(&net, passes, seed)
+                    .unwrap()
+                    .run(&net, &window)
+            ),
+            bits(learned::passes_reference(&net, &window, passes, seed)),
+        );
+    }
+}

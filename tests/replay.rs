@@ -463,12 +463,15 @@ fn eval_sets_another_folders_networks_beside_ours() {
         report["estimators"],
         serde_json::json!(["gt", "mlp-s", "mlp-s@other"])
     );
-    let theirs = report["rows"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|r| r["estimator"] == "mlp-s@other")
-        .unwrap();
+    let row = |estimator: &str| {
+        report["rows"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|r| r["estimator"] == estimator)
+            .unwrap()
+    };
+    let theirs = row("mlp-s@other");
     let alone = json(&slipstream(
         &cwd,
         &[
@@ -490,12 +493,7 @@ fn eval_sets_another_folders_networks_beside_ours() {
         "{md}"
     );
     // How far ours is behind theirs, from the two distances.
-    let ours = report["rows"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|r| r["estimator"] == "mlp-s")
-        .unwrap();
+    let ours = row("mlp-s");
     let lag = ours["stop_distance_m"].as_f64().unwrap()
         / theirs["stop_distance_m"].as_f64().unwrap()
         - 1.0;

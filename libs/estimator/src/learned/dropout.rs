@@ -159,7 +159,9 @@ pub(crate) fn draw_pass(
 #[derive(Debug, Clone)]
 pub struct McDropout {
     passes: usize,
-    keep: f32,
+    /// The network's drop rate, as its streams of masks are keyed (1 − (1 − p) is not always
+    /// p in f32).
+    p: f32,
     seed: u64,
     gaps: GapSampler,
     rng: Xoshiro256PlusPlus,
@@ -209,7 +211,7 @@ impl McDropout {
         }
         Ok(Self {
             passes,
-            keep: 1.0 - p,
+            p,
             seed,
             gaps: GapSampler::new(f64::from(p)),
             rng: Xoshiro256PlusPlus::seed_from_u64(seed),
@@ -229,7 +231,7 @@ impl McDropout {
         self.estimate = 0;
         if seed != self.seed {
             self.seed = seed;
-            self.shared = MaskStream::shared(seed, self.passes, 1.0 - self.keep);
+            self.shared = MaskStream::shared(seed, self.passes, self.p);
         }
     }
 
@@ -251,7 +253,7 @@ impl McDropout {
     /// What every pass shares: h₁ and the undropped layer-2 input.
     fn shared_layers(&mut self, net: &Mlp, x: &[f32]) {
         net.hidden1(x, &mut self.h1[..]);
-        net.layer2(&self.h1[..], 1.0 / self.keep, &mut self.base[..HIDDEN]);
+        net.layer2(&self.h1[..], 1.0 / (1.0 - self.p), &mut self.base[..HIDDEN]);
     }
 
     /// This estimate's masks: read from the shared stream while it reaches, drawn here after.
@@ -308,7 +310,7 @@ enum Masks<'a> {
 fn passes_avx2(mc: &mut McDropout, net: &Mlp, masks: &mut Masks) -> McEstimate {
     use std::arch::x86_64::*;
     const WHOLE: usize = HIDDEN / LANES * LANES;
-    let inv_keep = 1.0 / mc.keep;
+    let inv_keep = 1.0 / (1.0 - mc.p);
     let stride = net.column_stride();
     debug_assert_eq!(stride, PADDED);
     let (mut sum, mut sum_sq) = (0.0f64, 0.0f64);
@@ -384,7 +386,7 @@ fn passes_avx2(mc: &mut McDropout, net: &Mlp, masks: &mut Masks) -> McEstimate {
 /// bits, and less memory traffic: the first dropped column is added to the base as it is
 /// copied, and the ReLU is taken inside the output's dot product instead of being stored.
 fn passes_body(mc: &mut McDropout, net: &Mlp, masks: &mut Masks) -> McEstimate {
-    let inv_keep = 1.0 / mc.keep;
+    let inv_keep = 1.0 / (1.0 - mc.p);
     let stride = net.column_stride();
     let (mut sum, mut sum_sq) = (0.0f64, 0.0f64);
     for _ in 0..mc.passes {
@@ -575,6 +577,14 @@ pub(crate) mod tests {
         assert!(wide_var > dv + 8.0 * dvse, "{wide_var} vs {dv}");
     }
 
+    fn shipped_dropout() -> Mlp {
+        crate::learned::load(
+            crate::learned::NetworkKind::Dropout,
+            &crate::learned::ModelSource::Shipped,
+        )
+        .unwrap()
+    }
+
     /// Windows of a braking wheel: slips rising to a peak and past it, μ on a curve.
     fn windows(count: usize) -> Vec<Vec<f32>> {
         (0..count)
@@ -591,12 +601,7 @@ pub(crate) mod tests {
 
     #[test]
     fn kernel_equals_the_pass_by_pass_reference_to_the_bit() {
-        let shipped = crate::learned::load(
-            crate::learned::NetworkKind::Dropout,
-            &crate::learned::ModelSource::Shipped,
-        )
-        .unwrap();
-        let mut cases = vec![(shipped, windows(40))];
+        let mut cases = vec![(shipped_dropout(), windows(40))];
         for seed in [1, 2, 3] {
             let (net, x) = random_net(seed);
             cases.push((net, vec![x]));
@@ -639,11 +644,7 @@ pub(crate) mod tests {
 
     #[test]
     fn masks_read_from_a_shared_stream_give_the_answers_drawn_masks_give() {
-        let net = crate::learned::load(
-            crate::learned::NetworkKind::Dropout,
-            &crate::learned::ModelSource::Shipped,
-        )
-        .unwrap();
+        let net = shipped_dropout();
         let xs = windows(7);
         // Two chunks: 128 estimates read, then drawn from where the stream stops.
         let stream = Arc::new(MaskStream::new(1, 100, net.dropout(), 2));
