@@ -15,6 +15,11 @@ pub struct TrainArgs {
     /// Seed of the dataset, the initial weights, the batch order and the dropout masks.
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// `mlp-d`'s seed, when it should differ from `mlp-s`'s (--seed): `mlp-d` then learns
+    /// from the dataset of its own seed (split and noise), with its own initial weights,
+    /// batch order and masks. The shipped pair: `--seed 4 --seed-d 3`.
+    #[arg(long, value_name = "S", conflicts_with = "closed_loop")]
+    seed_d: Option<u64>,
     /// Folder for mlp-s.safetensors, mlp-d.safetensors and card.json (with --closed-loop:
     /// mlp-cl.safetensors and mlp-cl.card.json, or mlp-r.* with --reduced).
     #[arg(long, default_value = "models")]
@@ -85,6 +90,7 @@ pub fn train(args: TrainArgs) -> Result<()> {
     let (card, card_path) = study::train_paper(&PaperOptions {
         epochs: args.epochs.unwrap_or(100),
         seed: args.seed,
+        seed_d: args.seed_d,
         out: args.out,
         batch_size: args.batch_size,
         weight_decay: args.weight_decay,

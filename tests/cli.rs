@@ -169,6 +169,35 @@ fn train_writes_models_and_card_that_sim_can_use() {
         "--json",
     ]);
     assert!(out.status.success(), "{}", stderr(&out));
+    // Each network from a seed of its own: `mlp-d` trained apart with seed 5 is the `mlp-d`
+    // of a training from seed 5, and its card says so; `mlp-s` is another.
+    let apart = dir.join("apart");
+    let out = slipstream(&[
+        "train",
+        "--epochs",
+        "1",
+        "--seed",
+        "6",
+        "--seed-d",
+        "5",
+        "--out",
+        apart.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let read = |d: &std::path::Path, f: &str| std::fs::read(d.join(f)).unwrap();
+    assert!(read(&apart, "mlp-d.safetensors") == read(&dir, "mlp-d.safetensors"));
+    assert!(read(&apart, "mlp-s.safetensors") != read(&dir, "mlp-s.safetensors"));
+    let apart_card: serde_json::Value = serde_json::from_slice(&read(&apart, "card.json")).unwrap();
+    assert_eq!(
+        (&apart_card["seed"], &apart_card["seed_d"]),
+        (&6.into(), &5.into())
+    );
+    assert_eq!(card["seed_d"], 5);
+    assert_eq!(apart_card["split_d"], card["split"]);
+    assert_ne!(apart_card["split"], card["split"]);
+    assert_eq!(apart_card["learning"][1], card["learning"][1]);
+    assert_eq!(apart_card["training"][1]["seed"], 5);
+
     std::fs::remove_file(dir.join("mlp-d.safetensors")).unwrap();
     let out = slipstream(&[
         "sim",

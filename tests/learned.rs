@@ -14,9 +14,12 @@ fn card() -> serde_json::Value {
     serde_json::from_str(&text).unwrap()
 }
 
-/// The card's seed and the dataset it made.
-fn card_dataset(card: &serde_json::Value) -> (u64, slipstream_train::Dataset) {
-    let seed = card["seed"].as_u64().unwrap();
+/// A network's seed in the card (`mlp-d` may be trained apart from `mlp-s`, with its own) and
+/// the dataset it made.
+fn card_dataset(card: &serde_json::Value, name: &str) -> (u64, slipstream_train::Dataset) {
+    let seed = card[if name == "mlp-s" { "seed" } else { "seed_d" }]
+        .as_u64()
+        .unwrap();
     let dataset = DatasetConfig {
         seed,
         // Absent means the paper's live order; anything else must be a known value.
@@ -32,21 +35,27 @@ fn card_dataset(card: &serde_json::Value) -> (u64, slipstream_train::Dataset) {
         ..DatasetConfig::default()
     }
     .generate();
+    let recorded = &card[if name == "mlp-s" { "split" } else { "split_d" }];
+    assert_eq!(
+        &serde_json::to_value(&dataset.split).unwrap(),
+        recorded,
+        "{name}: the card's split"
+    );
     (seed, dataset)
 }
 
 #[test]
 fn shipped_models_reproduce_the_card_on_a_regenerated_test_set() {
     let card = card();
-    let (_, dataset) = card_dataset(&card);
-    assert_eq!(serde_json::to_value(&dataset.split).unwrap(), card["split"]);
+    let (_, dataset_s) = card_dataset(&card, "mlp-s");
+    let (_, dataset_d) = card_dataset(&card, "mlp-d");
     let mut standard = learned::load(NetworkKind::Standard, &ModelSource::Shipped).unwrap();
     let mut dropout = learned::load(NetworkKind::Dropout, &ModelSource::Shipped).unwrap();
     let passes = card["mc_passes"].as_u64().unwrap() as usize;
     let mut mc = McDropout::new(&dropout, passes, card["mc_seed"].as_u64().unwrap()).unwrap();
     let rows = [
-        evaluate("mlp-s", &mut standard, None, &dataset),
-        evaluate("mlp-d", &mut dropout, Some(&mut mc), &dataset),
+        evaluate("mlp-s", &mut standard, None, &dataset_s),
+        evaluate("mlp-d", &mut dropout, Some(&mut mc), &dataset_d),
     ];
     for (row, recorded) in rows.iter().zip(card["learning"].as_array().unwrap()) {
         assert_eq!(recorded["network"], row.network.as_str());
@@ -221,10 +230,10 @@ fn learned_variants_run_closed_loop_deterministically() {
 
 /// A fresh training of the shipped configuration (the card's) gives the shipped file byte for
 /// byte. Ignored by default: with each training window also fed shuffled (the card's
-/// `shuffle_window: copy`), each network takes about 13 minutes on 2 cores.
+/// `shuffle_window: copy`), each network takes 4–8 minutes on 2 cores.
 fn fresh_training_equals_the_shipped(name: &str, dropout: f64, shipped: &[u8]) {
     let card = card();
-    let (seed, dataset) = card_dataset(&card);
+    let (seed, dataset) = card_dataset(&card, name);
     let config = slipstream_train::TrainConfig {
         epochs: card["epochs"].as_u64().unwrap() as usize,
         ..slipstream_train::TrainConfig::paper(dropout, seed)
@@ -252,7 +261,7 @@ fn card_best_epoch(card: &serde_json::Value, name: &str) -> usize {
 #[test]
 fn training_the_shipped_recipe_is_reproducible_from_its_seed() {
     let card = card();
-    let (seed, dataset) = card_dataset(&card);
+    let (seed, dataset) = card_dataset(&card, "mlp-s");
     let one_epoch = |seed| {
         let config = slipstream_train::TrainConfig {
             epochs: 1,
@@ -317,13 +326,13 @@ fn the_closed_loop_networks_first_windows_are_those_their_cards_record() {
 }
 
 #[test]
-#[ignore = "about 13 minutes on 2 cores; `cargo test --release --features slipstream/train --test learned -- --ignored`"]
+#[ignore = "4–8 minutes on 2 cores; `cargo test --release --features slipstream/train --test learned -- --ignored`"]
 fn a_fresh_training_reproduces_the_shipped_mlp_s() {
     fresh_training_equals_the_shipped("mlp-s", 0.0, learned::SHIPPED_MLP_S);
 }
 
 #[test]
-#[ignore = "about 13 minutes on 2 cores; `cargo test --release --features slipstream/train --test learned -- --ignored`"]
+#[ignore = "4–8 minutes on 2 cores; `cargo test --release --features slipstream/train --test learned -- --ignored`"]
 fn a_fresh_training_reproduces_the_shipped_mlp_d() {
     fresh_training_equals_the_shipped("mlp-d", 0.075, learned::SHIPPED_MLP_D);
 }

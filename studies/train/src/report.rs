@@ -20,10 +20,18 @@ pub struct LearningRow {
 /// `card.json`: how the shipped models were made and how well they learned.
 #[derive(Debug, Clone, Serialize)]
 pub struct Card {
+    /// `mlp-s`'s dataset; `mlp-d`'s is the same with `seed_d`.
     pub dataset: DatasetConfig,
+    /// `mlp-s`'s held-out curves.
     pub split: crate::dataset::Split,
+    /// Each network's training, `mlp-s` first (each with its own seed).
     pub training: Vec<TrainConfig>,
+    /// `mlp-s`'s seed: its dataset's split and noise, its weights and batch order.
     pub seed: u64,
+    /// `mlp-d`'s seed, the same as `seed` unless trained apart (`--seed-d`).
+    pub seed_d: u64,
+    /// `mlp-d`'s held-out curves (those of `split` when the seeds are the same).
+    pub split_d: crate::dataset::Split,
     pub epochs: usize,
     pub best_epochs: Vec<usize>,
     pub training_seconds: f64,
@@ -31,7 +39,7 @@ pub struct Card {
     pub mc_passes: usize,
     pub mc_seed: u64,
     pub learning: Vec<LearningRow>,
-    /// RMSE of predicting the mean training target, for scale.
+    /// RMSE of predicting the mean training target, for scale (`mlp-s`'s dataset).
     pub baseline_test_rmse: f64,
 }
 

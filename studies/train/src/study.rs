@@ -57,6 +57,9 @@ pub struct PaperOptions {
     pub epochs: usize,
     /// Seed of the dataset, the initial weights, the batch order and the dropout masks.
     pub seed: u64,
+    /// `mlp-d`'s seed where it differs from `mlp-s`'s: the two networks are trained apart,
+    /// each on the dataset of its own seed (its split and noise).
+    pub seed_d: Option<u64>,
     /// Folder for mlp-s.safetensors, mlp-d.safetensors and card.json.
     pub out: PathBuf,
     /// Departures from the paper's recipe (docs/learning.md#training-recipe), each `None` or
@@ -112,21 +115,29 @@ pub fn train_paper(args: &PaperOptions) -> Result<(Card, PathBuf)> {
     args.check()?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create {}", args.out.display()))?;
-    let dataset_config = DatasetConfig {
-        seed: args.seed,
+    let seeds = [args.seed, args.seed_d.unwrap_or(args.seed)];
+    let dataset_config = |seed| DatasetConfig {
+        seed,
         shuffle_window: args.shuffle_window,
         split: args.split,
         ..DatasetConfig::default()
     };
-    let dataset = dataset_config.generate();
+    let dataset = dataset_config(seeds[0]).generate();
     eprintln!("{}", describe(&dataset));
+    // With one seed both networks learn from one dataset; else `mlp-d` from its own.
+    let dataset_d = (seeds[1] != seeds[0]).then(|| {
+        let d = dataset_config(seeds[1]).generate();
+        eprintln!("mlp-d (seed {}): {}", seeds[1], describe(&d));
+        d
+    });
+    let datasets = [&dataset, dataset_d.as_ref().unwrap_or(&dataset)];
 
     let mut configs = Vec::new();
     let mut best_epochs = Vec::new();
     let mut seconds = 0.0;
     let mut files = Vec::new();
-    for (name, dropout) in [("mlp-s", 0.0), ("mlp-d", 0.075)] {
-        let paper = TrainConfig::paper(dropout, args.seed);
+    for (i, (name, dropout)) in [("mlp-s", 0.0), ("mlp-d", 0.075)].into_iter().enumerate() {
+        let paper = TrainConfig::paper(dropout, seeds[i]);
         let config = TrainConfig {
             epochs,
             batch_size: args.batch_size.unwrap_or(paper.batch_size),
@@ -135,8 +146,8 @@ pub fn train_paper(args: &PaperOptions) -> Result<(Card, PathBuf)> {
             ..paper
         };
         let (bar, report) = epoch_progress(name, config.epochs);
-        let trained =
-            crate::train(&dataset, &config, report).with_context(|| format!("training {name}"))?;
+        let trained = crate::train(datasets[i], &config, report)
+            .with_context(|| format!("training {name}"))?;
         bar.finish();
         let path = args.out.join(format!("{name}.safetensors"));
         write_atomically(&path, &trained.safetensors)?;
@@ -153,21 +164,28 @@ pub fn train_paper(args: &PaperOptions) -> Result<(Card, PathBuf)> {
         files.push(path);
     }
 
-    // Score what was written, with the kernel the estimator runs.
+    // Score what was written, with the kernel the estimator runs, each on its own dataset.
     let mc = LearnedConfig::default();
     let mut rows: Vec<LearningRow> = Vec::new();
     let mut standard = learned::load_file(&files[0], learned::HIDDEN)?;
-    rows.push(evaluate("mlp-s", &mut standard, None, &dataset));
+    rows.push(evaluate("mlp-s", &mut standard, None, datasets[0]));
     let mut dropout = learned::load_file(&files[1], learned::HIDDEN)?;
     let mut kernel = McDropout::new(&dropout, mc.passes, mc.seed)?;
-    rows.push(evaluate("mlp-d", &mut dropout, Some(&mut kernel), &dataset));
+    rows.push(evaluate(
+        "mlp-d",
+        &mut dropout,
+        Some(&mut kernel),
+        datasets[1],
+    ));
 
     let mean = dataset.train.mean_target();
     let card = Card {
-        dataset: dataset_config,
+        dataset: dataset.config.clone(),
         split: dataset.split.clone(),
         training: configs,
-        seed: args.seed,
+        seed: seeds[0],
+        seed_d: seeds[1],
+        split_d: datasets[1].split.clone(),
         epochs,
         best_epochs,
         training_seconds: seconds,
