@@ -108,6 +108,39 @@ fn describe(dataset: &Dataset) -> String {
     )
 }
 
+/// One of the paper's networks trained on `dataset` from `seed` with `args`' departures, and
+/// written to `args.out`: its configuration, the training and where it went.
+fn train_one(
+    args: &PaperOptions,
+    name: &str,
+    dropout: f64,
+    seed: u64,
+    dataset: &Dataset,
+) -> Result<(TrainConfig, crate::Trained, PathBuf)> {
+    let paper = TrainConfig::paper(dropout, seed);
+    let config = TrainConfig {
+        epochs: args.epochs,
+        batch_size: args.batch_size.unwrap_or(paper.batch_size),
+        weight_decay: args.weight_decay.unwrap_or(paper.weight_decay),
+        keep: args.keep,
+        ..paper
+    };
+    let (bar, report) = epoch_progress(name, config.epochs);
+    let trained =
+        crate::train(dataset, &config, report).with_context(|| format!("training {name}"))?;
+    bar.finish();
+    let path = args.out.join(format!("{name}.safetensors"));
+    write_atomically(&path, &trained.safetensors)?;
+    eprintln!(
+        "{name}: kept epoch {} (validation RMSE {:.4}), {:.0} s → {}",
+        trained.best_epoch,
+        trained.best_validation_rmse,
+        trained.seconds,
+        path.display()
+    );
+    Ok((config, trained, path))
+}
+
 /// `mlp-s` and `mlp-d` trained on the paper's dataset, written to `out` with their card; the
 /// card (its learning rows are the report) and where it went.
 pub fn train_paper(args: &PaperOptions) -> Result<(Card, PathBuf)> {
@@ -137,27 +170,7 @@ pub fn train_paper(args: &PaperOptions) -> Result<(Card, PathBuf)> {
     let mut seconds = 0.0;
     let mut files = Vec::new();
     for (i, (name, dropout)) in [("mlp-s", 0.0), ("mlp-d", 0.075)].into_iter().enumerate() {
-        let paper = TrainConfig::paper(dropout, seeds[i]);
-        let config = TrainConfig {
-            epochs,
-            batch_size: args.batch_size.unwrap_or(paper.batch_size),
-            weight_decay: args.weight_decay.unwrap_or(paper.weight_decay),
-            keep: args.keep,
-            ..paper
-        };
-        let (bar, report) = epoch_progress(name, config.epochs);
-        let trained = crate::train(datasets[i], &config, report)
-            .with_context(|| format!("training {name}"))?;
-        bar.finish();
-        let path = args.out.join(format!("{name}.safetensors"));
-        write_atomically(&path, &trained.safetensors)?;
-        eprintln!(
-            "{name}: kept epoch {} (validation RMSE {:.4}), {:.0} s → {}",
-            trained.best_epoch,
-            trained.best_validation_rmse,
-            trained.seconds,
-            path.display()
-        );
+        let (config, trained, path) = train_one(args, name, dropout, seeds[i], datasets[i])?;
         seconds += trained.seconds;
         best_epochs.push(trained.best_epoch);
         configs.push(config);
