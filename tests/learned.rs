@@ -17,9 +17,9 @@ fn card() -> serde_json::Value {
 /// A network's seed in the card (`mlp-d` may be trained apart from `mlp-s`, with its own) and
 /// the dataset it made.
 fn card_dataset(card: &serde_json::Value, name: &str) -> (u64, slipstream_train::Dataset) {
-    let seed = card[if name == "mlp-s" { "seed" } else { "seed_d" }]
-        .as_u64()
-        .unwrap();
+    // `mlp-d`'s fields carry a `_d`.
+    let field = |base: &str| format!("{base}{}", if name == "mlp-s" { "" } else { "_d" });
+    let seed = card[field("seed")].as_u64().unwrap();
     let dataset = DatasetConfig {
         seed,
         // Absent means the paper's live order; anything else must be a known value.
@@ -35,7 +35,7 @@ fn card_dataset(card: &serde_json::Value, name: &str) -> (u64, slipstream_train:
         ..DatasetConfig::default()
     }
     .generate();
-    let recorded = &card[if name == "mlp-s" { "split" } else { "split_d" }];
+    let recorded = &card[field("split")];
     assert_eq!(
         &serde_json::to_value(&dataset.split).unwrap(),
         recorded,
