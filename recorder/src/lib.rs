@@ -141,7 +141,13 @@ impl Recorder {
         })?;
         let mut options = write_options(LIBRARY);
         if compress == Compress::AtFinish {
-            options = options.compression(None);
+            // What the rewrite at the finish computes again is not computed here: the data
+            // section's CRC (a second pass over every byte) and the message indexes. The chunks
+            // keep their CRCs, which is what `recover` checks a killed run's file by.
+            options = options
+                .compression(None)
+                .calculate_data_section_crc(false)
+                .emit_message_indexes(false);
         }
         // Large writes: the file gets a few system calls a chunk, not one every 8 KiB.
         let mut writer = options.create(BufWriter::with_capacity(1 << 20, file))?;
