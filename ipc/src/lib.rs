@@ -266,7 +266,9 @@ impl<'a> Waiter<'a> {
 
     /// As [`Waiter::wait`], but while it spins it looks at `ready` (say, whether a subscriber
     /// has samples: a read of shared memory) before the listener (a system call), and returns
-    /// as soon as `ready` holds, taking the wake-ups that came with it.
+    /// as soon as `ready` holds. The wake-up that came with the sample stays pending until the
+    /// next wait's first look, which takes it and returns `true` at once: a caller loops
+    /// until what it waits for is there, as it must for any wake-up.
     pub fn wait_for(
         &self,
         spin: Duration,
@@ -276,7 +278,8 @@ impl<'a> Waiter<'a> {
         let start = Instant::now();
         loop {
             if ready() {
-                self.take()?;
+                // The wake-up that came with it is left for the next wait's first look: taking
+                // it here would put a system call between the sample and its handling.
                 return Ok(true);
             }
             if self.take()? {
