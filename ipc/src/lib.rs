@@ -233,6 +233,8 @@ pub struct Waiter<'a> {
     listener: &'a Listener<Ipc>,
     waitset: &'a WaitSet<Ipc>,
     _guard: WaitSetGuard<'a, 'a, Ipc>,
+    /// A wait returned on `ready` and left the wake-up that came with the sample pending.
+    left_pending: std::cell::Cell<bool>,
 }
 
 /// A wait set for [`Waiter`]. It leaves SIGINT and SIGTERM to the node: a wait set that
@@ -254,6 +256,7 @@ impl<'a> Waiter<'a> {
             listener,
             waitset,
             _guard: guard,
+            left_pending: std::cell::Cell::new(false),
         })
     }
 
@@ -266,9 +269,12 @@ impl<'a> Waiter<'a> {
 
     /// As [`Waiter::wait`], but while it spins it looks at `ready` (say, whether a subscriber
     /// has samples: a read of shared memory) before the listener (a system call), and returns
-    /// as soon as `ready` holds. The wake-up that came with the sample stays pending until the
-    /// next wait's first look, which takes it and returns `true` at once: a caller loops
-    /// until what it waits for is there, as it must for any wake-up.
+    /// as soon as `ready` holds.
+    ///
+    /// `ready` must cover everything the listener's wake-ups announce. The wake-up that came
+    /// with a sample `ready` saw is then left pending — taking it at once would put a system
+    /// call between the sample and its handling — and the next wait's first look takes it
+    /// and, `ready` still false, spins on instead of returning for a sample already handled.
     pub fn wait_for(
         &self,
         spin: Duration,
@@ -276,13 +282,15 @@ impl<'a> Waiter<'a> {
         ready: impl Fn() -> bool,
     ) -> Result<bool> {
         let start = Instant::now();
+        let mut stale = self.left_pending.replace(false);
         loop {
             if ready() {
-                // The wake-up that came with it is left for the next wait's first look: taking
-                // it here would put a system call between the sample and its handling.
+                self.left_pending.set(true);
                 return Ok(true);
             }
-            if self.take()? {
+            // Only the first look can take the wake-up of a sample handled before this wait.
+            let first_look_after_a_sample = std::mem::take(&mut stale);
+            if self.take()? && !first_look_after_a_sample {
                 return Ok(true);
             }
             if start.elapsed() >= spin {
@@ -353,4 +361,59 @@ pub fn cleanup_dead_nodes() -> Cleanup {
         CallbackProgression::Continue
     });
     cleanup
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::cell::Cell;
+
+    const SPIN: Duration = Duration::from_micros(200);
+    const TIMEOUT: Duration = Duration::from_millis(20);
+
+    /// One process as both ends of the estimator's wake-up, as the stack's peers are.
+    fn stack() -> Stack {
+        let namespace = format!("waiter-test-{}", std::process::id());
+        Stack::new(&namespace, "test").unwrap()
+    }
+
+    #[test]
+    fn a_sample_seen_in_shared_memory_leaves_its_wake_up_for_the_next_wait_to_discard() {
+        let stack = stack();
+        let (listener, waitset) = (
+            stack.listener(Wake::Estimator).unwrap(),
+            wait_set().unwrap(),
+        );
+        let notifier = stack.notifier(Wake::Estimator).unwrap();
+        let waiter = Waiter::new(&listener, &waitset).unwrap();
+        let sample = Cell::new(true);
+        notifier.notify().unwrap();
+        // The sample is there: the wait returns on it and leaves the wake-up pending.
+        assert!(waiter.wait_for(SPIN, TIMEOUT, || sample.get()).unwrap());
+        sample.set(false);
+        // The next wait takes that wake-up at its first look and, nothing new being there,
+        // waits on to its timeout instead of returning for a sample already handled.
+        let started = Instant::now();
+        assert!(!waiter.wait_for(SPIN, TIMEOUT, || sample.get()).unwrap());
+        assert!(started.elapsed() >= TIMEOUT, "{:?}", started.elapsed());
+        // A wake-up that comes later is one: it ends the wait.
+        notifier.notify().unwrap();
+        assert!(waiter.wait_for(SPIN, TIMEOUT, || sample.get()).unwrap());
+    }
+
+    #[test]
+    fn a_wake_up_is_kept_when_no_sample_was_seen_before_it() {
+        let stack = stack();
+        let (listener, waitset) = (stack.listener(Wake::Plant).unwrap(), wait_set().unwrap());
+        let notifier = stack.notifier(Wake::Plant).unwrap();
+        let waiter = Waiter::new(&listener, &waitset).unwrap();
+        // A wait that ends on the wake-up (nothing seen in shared memory) leaves none pending,
+        // so the first look of the next wait counts what it takes.
+        notifier.notify().unwrap();
+        assert!(waiter.wait(SPIN, TIMEOUT).unwrap());
+        notifier.notify().unwrap();
+        let started = Instant::now();
+        assert!(waiter.wait(SPIN, TIMEOUT).unwrap());
+        assert!(started.elapsed() < TIMEOUT, "{:?}", started.elapsed());
+    }
 }

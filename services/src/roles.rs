@@ -623,7 +623,11 @@ pub fn controller(args: &ServiceArgs) -> Result<()> {
             }
         }
         let timeout = wait_until.map_or(IDLE, |t| t.saturating_duration_since(Instant::now()));
-        let estimate_waiting = || estimates.has_samples().unwrap_or(true);
+        // Both inputs: in realtime the plant wakes the controller with each measurement, and
+        // the waiter's `ready` must cover every wake-up it gets.
+        let input_waiting = || {
+            estimates.has_samples().unwrap_or(true) || measurements.has_samples().unwrap_or(true)
+        };
         let woke = wake_me.wait_for(
             if wait_until.is_some() {
                 Duration::ZERO
@@ -631,7 +635,7 @@ pub fn controller(args: &ServiceArgs) -> Result<()> {
                 spin(args)
             },
             timeout,
-            estimate_waiting,
+            input_waiting,
         )?;
         loops = loops.wrapping_add(1);
         let idle = !woke && wait_until.is_none();
