@@ -44,6 +44,9 @@ fn lockstep_run_equals_sim_bit_for_bit() {
         ("sds", "fuse"),
         ("dsw", "esc"),
         ("wds", "mlp-r"),
+        // The two that read the plant's truth, which only their estimator process subscribes to.
+        ("dws", "gt"),
+        ("sds", "oracle"),
     ] {
         let (run_trace, sim_trace) = (
             temp(&format!("run-{scenario}-{estimator}.csv")),

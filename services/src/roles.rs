@@ -116,8 +116,9 @@ fn wait_for_peers(stack: &Stack, observers: usize) -> Result<()> {
     let started = Instant::now();
     loop {
         // Observers (the launcher, the recorder) read every channel.
+        // The estimator subscribes to truth (when its variant reads it) before measurements.
         let ready = stack.peers::<Measurement>()?.1 >= 2 + o
-            && stack.peers::<Truth>()?.1 > o
+            && stack.peers::<Truth>()?.1 >= o
             && at_least(stack.peers::<Estimate>()?, (1, 1 + o))
             && at_least(stack.peers::<Command>()?, (1, 1 + o))
             && stack.peers::<Timing>()?.1 >= o
@@ -449,7 +450,14 @@ pub fn estimator(args: &ServiceArgs) -> Result<()> {
     let listener = stack.listener(Wake::Estimator)?;
     let waitset = ipc::wait_set()?;
     let wake_me = Waiter::new(&listener, &waitset)?;
-    let truths = stack.subscriber::<Truth>()?;
+    // Truth before measurements: once the plant sees the measurement subscriber, the truth
+    // one is there too. Only `gt` and `oracle` read it; for the others the plant's truth goes
+    // to the observers alone.
+    let truths = if estimator.reads_truth() {
+        Some(stack.subscriber::<Truth>()?)
+    } else {
+        None
+    };
     let measurements = stack.subscriber::<Measurement>()?;
     let estimates = stack.publisher::<Estimate>()?;
     let logs = stack.publisher::<Log>()?;
@@ -466,9 +474,11 @@ pub fn estimator(args: &ServiceArgs) -> Result<()> {
     loop {
         while let Some(m) = measurements.receive().context("receiving measurements")? {
             let m = *m.payload();
-            // Truth k is published before measurement k; only `gt` uses it.
-            while let Some(t) = truths.receive().context("receiving truth")? {
-                truth.push_back(*t.payload());
+            // Truth k is published before measurement k.
+            if let Some(truths) = &truths {
+                while let Some(t) = truths.receive().context("receiving truth")? {
+                    truth.push_back(*t.payload());
+                }
             }
             while truth.front().is_some_and(|t| t.tick < m.tick) {
                 truth.pop_front();

@@ -41,6 +41,11 @@ impl Estimator {
         self.core.variant()
     }
 
+    /// Whether the variant reads the plant's true λ* (see [`OptimalSlipEstimator::reads_truth`]).
+    pub fn reads_truth(&self) -> bool {
+        self.core.reads_truth()
+    }
+
     /// Why the last measurement was rejected, if it was (the estimate then holds or is
     /// flagged invalid).
     pub fn measurement_fault(&self) -> Option<slipstream_vehicle::MeasurementFault> {

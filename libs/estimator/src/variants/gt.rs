@@ -50,6 +50,10 @@ impl OptimalSlipEstimator for GroundTruth {
         self.release
     }
 
+    fn reads_truth(&self) -> bool {
+        true
+    }
+
     fn reset(&mut self) {
         *self = Self::new(self.oracle);
     }

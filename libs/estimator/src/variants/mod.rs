@@ -67,6 +67,12 @@ pub trait OptimalSlipEstimator: Send {
         false
     }
 
+    /// Whether `estimate` reads the plant's true λ* (`gt` and `oracle`): the estimator process
+    /// subscribes to the truth channel only then.
+    fn reads_truth(&self) -> bool {
+        false
+    }
+
     /// Back to the state before the first tick.
     fn reset(&mut self);
 }
