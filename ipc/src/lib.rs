@@ -274,7 +274,8 @@ impl<'a> Waiter<'a> {
     /// `ready` must cover everything the listener's wake-ups announce. The wake-up that came
     /// with a sample `ready` saw is then left pending — taking it at once would put a system
     /// call between the sample and its handling — and the next wait's first look takes it
-    /// and, `ready` still false, spins on instead of returning for a sample already handled.
+    /// and looks at `ready` again instead of returning for a sample already handled (what it
+    /// took may include the wake-up of a new sample, which `ready` then sees).
     pub fn wait_for(
         &self,
         spin: Duration,
@@ -289,8 +290,10 @@ impl<'a> Waiter<'a> {
                 return Ok(true);
             }
             // Only the first look can take the wake-up of a sample handled before this wait.
+            // What it takes may include a new one, whose sample (sent before its wake-up) a
+            // second look at `ready` then sees; that wake-up is taken, so none is left pending.
             let first_look_after_a_sample = std::mem::take(&mut stale);
-            if self.take()? && !first_look_after_a_sample {
+            if self.take()? && (!first_look_after_a_sample || ready()) {
                 return Ok(true);
             }
             if start.elapsed() >= spin {
@@ -399,6 +402,36 @@ mod tests {
         // A wake-up that comes later is one: it ends the wait.
         notifier.notify().unwrap();
         assert!(waiter.wait_for(SPIN, TIMEOUT, || sample.get()).unwrap());
+    }
+
+    #[test]
+    fn a_sample_that_comes_between_the_first_look_and_its_wake_up_being_taken_is_not_lost() {
+        let stack = stack();
+        let (listener, waitset) = (
+            stack.listener(Wake::Controller).unwrap(),
+            wait_set().unwrap(),
+        );
+        let notifier = stack.notifier(Wake::Controller).unwrap();
+        let waiter = Waiter::new(&listener, &waitset).unwrap();
+        let sample = Cell::new(true);
+        notifier.notify().unwrap();
+        assert!(waiter.wait_for(SPIN, TIMEOUT, || sample.get()).unwrap());
+        sample.set(false);
+        // No spin (as in realtime): the first look finds nothing, and just then a new sample
+        // and its wake-up come; the look's take gets that wake-up with the old one.
+        let looks = Cell::new(0);
+        let ready = || {
+            looks.set(looks.get() + 1);
+            if looks.get() == 1 {
+                sample.set(true);
+                notifier.notify().unwrap();
+                return false;
+            }
+            sample.get()
+        };
+        let started = Instant::now();
+        assert!(waiter.wait_for(Duration::ZERO, TIMEOUT, ready).unwrap());
+        assert!(started.elapsed() < TIMEOUT, "{:?}", started.elapsed());
     }
 
     #[test]
