@@ -374,20 +374,19 @@ mod tests {
     const SPIN: Duration = Duration::from_micros(200);
     const TIMEOUT: Duration = Duration::from_millis(20);
 
-    /// One process as both ends of the estimator's wake-up, as the stack's peers are.
-    fn stack() -> Stack {
+    /// One process as both ends of a wake-up, as two of the stack's peers are: the node, the
+    /// listener and its wait set, and the notifier.
+    fn ends(wake: Wake) -> (Stack, Listener<Ipc>, WaitSet<Ipc>, Notify) {
         let namespace = format!("waiter-test-{}", std::process::id());
-        Stack::new(&namespace, "test").unwrap()
+        let stack = Stack::new(&namespace, "test").unwrap();
+        let (listener, waitset) = (stack.listener(wake).unwrap(), wait_set().unwrap());
+        let notifier = stack.notifier(wake).unwrap();
+        (stack, listener, waitset, notifier)
     }
 
     #[test]
     fn a_sample_seen_in_shared_memory_leaves_its_wake_up_for_the_next_wait_to_discard() {
-        let stack = stack();
-        let (listener, waitset) = (
-            stack.listener(Wake::Estimator).unwrap(),
-            wait_set().unwrap(),
-        );
-        let notifier = stack.notifier(Wake::Estimator).unwrap();
+        let (_stack, listener, waitset, notifier) = ends(Wake::Estimator);
         let waiter = Waiter::new(&listener, &waitset).unwrap();
         let sample = Cell::new(true);
         notifier.notify().unwrap();
@@ -406,12 +405,7 @@ mod tests {
 
     #[test]
     fn a_sample_that_comes_between_the_first_look_and_its_wake_up_being_taken_is_not_lost() {
-        let stack = stack();
-        let (listener, waitset) = (
-            stack.listener(Wake::Controller).unwrap(),
-            wait_set().unwrap(),
-        );
-        let notifier = stack.notifier(Wake::Controller).unwrap();
+        let (_stack, listener, waitset, notifier) = ends(Wake::Controller);
         let waiter = Waiter::new(&listener, &waitset).unwrap();
         let sample = Cell::new(true);
         notifier.notify().unwrap();
@@ -436,9 +430,7 @@ mod tests {
 
     #[test]
     fn a_wake_up_is_kept_when_no_sample_was_seen_before_it() {
-        let stack = stack();
-        let (listener, waitset) = (stack.listener(Wake::Plant).unwrap(), wait_set().unwrap());
-        let notifier = stack.notifier(Wake::Plant).unwrap();
+        let (_stack, listener, waitset, notifier) = ends(Wake::Plant);
         let waiter = Waiter::new(&listener, &waitset).unwrap();
         // A wait that ends on the wake-up (nothing seen in shared memory) leaves none pending,
         // so the first look of the next wait counts what it takes.
