@@ -632,20 +632,11 @@ pub fn controller(args: &ServiceArgs) -> Result<()> {
                 report_event(&logs, m.tick, event);
             }
         }
-        let timeout = wait_until.map_or(IDLE, |t| t.saturating_duration_since(Instant::now()));
-        // Both inputs: in realtime the plant wakes the controller with each measurement, and
-        // the waiter's `ready` must cover every wake-up it gets.
-        let input_waiting = || {
-            estimates.has_samples().unwrap_or(true) || measurements.has_samples().unwrap_or(true)
-        };
-        let woke = wake_me.wait_for(
-            if wait_until.is_some() {
-                Duration::ZERO
-            } else {
-                spin(args)
-            },
-            timeout,
-            input_waiting,
+        let woke = await_input(
+            &wake_me,
+            (&estimates, &measurements),
+            spin(args),
+            wait_until,
         )?;
         loops = loops.wrapping_add(1);
         let idle = !woke && wait_until.is_none();
@@ -653,6 +644,27 @@ pub fn controller(args: &ServiceArgs) -> Result<()> {
             return Err(Terminated.into());
         }
     }
+}
+
+/// The controller's wait for its next estimate or measurement: spinning first unless it waits
+/// for an estimate only `until` a measurement's budget runs out; whether a wake-up came.
+fn await_input(
+    wake_me: &Waiter<'_>,
+    (estimates, measurements): (&ipc::Sub<Estimate>, &ipc::Sub<Measurement>),
+    spin: Duration,
+    until: Option<Instant>,
+) -> Result<bool> {
+    let timeout = until.map_or(IDLE, |t| t.saturating_duration_since(Instant::now()));
+    // Both inputs: in realtime the plant wakes the controller with each measurement, and the
+    // waiter's `ready` must cover every wake-up it gets.
+    let input_waiting =
+        || estimates.has_samples().unwrap_or(true) || measurements.has_samples().unwrap_or(true);
+    let spin = if until.is_some() {
+        Duration::ZERO
+    } else {
+        spin
+    };
+    wake_me.wait_for(spin, timeout, input_waiting)
 }
 
 /// A service stopped by SIGTERM or SIGINT before its work was done.
