@@ -384,15 +384,21 @@ mod tests {
         (stack, listener, waitset, notifier)
     }
 
+    /// A sample and its wake-up come, and a wait returns on the sample seen in shared memory,
+    /// leaving the wake-up pending; then the sample is handled (`sample` false again).
+    fn handle_a_sample(waiter: &Waiter<'_>, notifier: &Notify, sample: &Cell<bool>) {
+        sample.set(true);
+        notifier.notify().unwrap();
+        assert!(waiter.wait_for(SPIN, TIMEOUT, || sample.get()).unwrap());
+        sample.set(false);
+    }
+
     #[test]
     fn a_sample_seen_in_shared_memory_leaves_its_wake_up_for_the_next_wait_to_discard() {
         let (_stack, listener, waitset, notifier) = ends(Wake::Estimator);
         let waiter = Waiter::new(&listener, &waitset).unwrap();
-        let sample = Cell::new(true);
-        notifier.notify().unwrap();
-        // The sample is there: the wait returns on it and leaves the wake-up pending.
-        assert!(waiter.wait_for(SPIN, TIMEOUT, || sample.get()).unwrap());
-        sample.set(false);
+        let sample = Cell::new(false);
+        handle_a_sample(&waiter, &notifier, &sample);
         // The next wait takes that wake-up at its first look and, nothing new being there,
         // waits on to its timeout instead of returning for a sample already handled.
         let started = Instant::now();
@@ -407,10 +413,8 @@ mod tests {
     fn a_sample_that_comes_between_the_first_look_and_its_wake_up_being_taken_is_not_lost() {
         let (_stack, listener, waitset, notifier) = ends(Wake::Controller);
         let waiter = Waiter::new(&listener, &waitset).unwrap();
-        let sample = Cell::new(true);
-        notifier.notify().unwrap();
-        assert!(waiter.wait_for(SPIN, TIMEOUT, || sample.get()).unwrap());
-        sample.set(false);
+        let sample = Cell::new(false);
+        handle_a_sample(&waiter, &notifier, &sample);
         // No spin (as in realtime): the first look finds nothing, and just then a new sample
         // and its wake-up come; the look's take gets that wake-up with the old one.
         let looks = Cell::new(0);
