@@ -36,17 +36,21 @@ fn temp(name: &str) -> PathBuf {
 #[test]
 fn lockstep_run_equals_sim_bit_for_bit() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    for (scenario, estimator) in [
-        ("dws", "rls"),
-        ("wdw", "rls"),
-        ("dws", "kal"),
-        ("sws", "kal"),
-        ("sds", "fuse"),
-        ("dsw", "esc"),
-        ("wds", "mlp-r"),
+    // A recorded run's ticks are joined from its file once it is over, an unrecorded one's
+    // live by the launcher's observer (docs/recording.md#what-recording-costs-the-loop): both
+    // must give sim's summary and trace.
+    let (recorded, live): (&[&str], &[&str]) = (&[], &["--no-record"]);
+    for (scenario, estimator, recording) in [
+        ("dws", "rls", recorded),
+        ("wdw", "rls", live),
+        ("dws", "kal", recorded),
+        ("sws", "kal", live),
+        ("sds", "fuse", recorded),
+        ("dsw", "esc", recorded),
+        ("wds", "mlp-r", recorded),
         // The two that read the plant's truth, which only their estimator process subscribes to.
-        ("dws", "gt"),
-        ("sds", "oracle"),
+        ("dws", "gt", recorded),
+        ("sds", "oracle", live),
     ] {
         let (run_trace, sim_trace) = (
             temp(&format!("run-{scenario}-{estimator}.csv")),
@@ -65,8 +69,14 @@ fn lockstep_run_equals_sim_bit_for_bit() {
                 .arg("run")
                 .args(args)
                 .arg(&run_trace)
+                .args(recording)
                 .output()
                 .unwrap(),
+        );
+        assert_eq!(
+            run.get("recording").is_some_and(|r| !r.is_null()),
+            recording.is_empty(),
+            "{scenario}/{estimator}: recorded or not as asked"
         );
         let sim = json(
             &slipstream()

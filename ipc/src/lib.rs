@@ -160,6 +160,13 @@ impl Stack {
         ))
     }
 
+    /// An observer's subscriber to one channel, with a queue of [`OBSERVER_BUFFER`].
+    pub fn observer_subscriber<T: Sample + ZeroCopySend + Debug>(
+        &self,
+    ) -> Result<Subscriber<Ipc, T, ()>> {
+        self.queue::<T>(OBSERVER_BUFFER)
+    }
+
     /// A loop process's subscriber, with a queue of [`BUFFER`].
     pub fn subscriber<T: Sample + ZeroCopySend + Debug>(&self) -> Result<Subscriber<Ipc, T, ()>> {
         self.queue::<T>(BUFFER)

@@ -1,7 +1,7 @@
 //! `slipstream run`: starts the service processes of a run in their own namespace, watches
 //! them, assembles the summary from what they publish, and stops them all however it ends.
 
-use crate::observe::{observe, MissCauses, Observed, OverrunEvent};
+use crate::observe::{join_recording, observe, MissCauses, Observed, OverrunEvent, Reading};
 use anyhow::{anyhow, bail, Context, Result};
 use serde::Serialize;
 use slipstream_ipc::process::{signal_name, terminate, TERMINATED_EXIT_CODE};
@@ -399,7 +399,7 @@ fn spawn_services(
     (spec, config): (&RunSpec, &RunConfig),
     options: &LaunchOptions,
     namespace: &str,
-    observers: usize,
+    (observers, data_observers): (usize, usize),
     binaries: &[PathBuf],
     children: &mut Vec<(Role, Child)>,
 ) -> Result<()> {
@@ -413,6 +413,7 @@ fn spawn_services(
                 .args(["--namespace", namespace, "--mode", options.mode.name()])
                 .args(["--overrun", options.overrun.name()])
                 .args(["--observers", &observers.to_string()])
+                .args(["--data-observers", &data_observers.to_string()])
                 .args(options.scheduling.to_args())
                 .stdin(Stdio::null())
                 .spawn()
@@ -541,14 +542,18 @@ fn supervise(
     }
 }
 
-/// The summary of a finished run from what the observer saw and the recorder counted.
+/// The summary of a finished run from what the observer saw (and, for a recorded lockstep run,
+/// the ticks in its file) and what the recorder counted.
 fn summarise(
     config: &RunConfig,
-    mode: Mode,
-    record: Option<&std::path::Path>,
-    observed: Observed,
+    options: &mut LaunchOptions,
+    mut observed: Observed,
     recorded: Option<BTreeMap<String, u64>>,
 ) -> Result<StackSummary> {
+    let (mode, record) = (options.mode, options.record.as_deref());
+    if let (Reading::TimingAndLog, Some(path)) = (reading(options), record) {
+        join_recording(path, &mut observed, options.sink.take())?;
+    }
     let final_truth = observed
         .final_truth
         .ok_or_else(|| anyhow!("the plant published no truth"))?;
@@ -670,13 +675,18 @@ pub fn launch(spec: &RunSpec, mut options: LaunchOptions) -> Result<StackSummary
         &mut children,
     )?;
     // The launcher's observer and the recorder (the live view subscribes only while a client
-    // watches, so the plant does not wait for it).
+    // watches, so the plant does not wait for it); the observer reads the data channels only
+    // when it joins the ticks live.
     let observers = 1 + usize::from(options.record.is_some());
+    let data_observers = match reading(&options) {
+        Reading::Everything => observers,
+        Reading::TimingAndLog => observers - 1,
+    };
     spawn_services(
         (spec, &config),
         &options,
         &namespace,
-        observers,
+        (observers, data_observers),
         &binaries.services,
         &mut children,
     )?;
@@ -699,13 +709,7 @@ pub fn launch(spec: &RunSpec, mut options: LaunchOptions) -> Result<StackSummary
     if let Err(e) = outcome {
         return Err(failure(e, cleaned, options.estimator_cmd.as_deref()));
     }
-    let mut summary = summarise(
-        &config,
-        options.mode,
-        options.record.as_deref(),
-        observed?,
-        recorded.transpose()?,
-    )?;
+    let mut summary = summarise(&config, &mut options, observed?, recorded.transpose()?)?;
     if let Some(live) = &options.live {
         summary.live = Some(ended_live(live, live_report, live_died));
     }
@@ -780,22 +784,36 @@ impl Binaries {
     }
 }
 
-/// The launcher's observer thread, subscribed to every channel before anything is published
-/// (it takes the options' tick sink).
+/// What the launcher's observer reads live: a recorded lockstep run's ticks are joined from
+/// its file afterwards, where the recorder has put every sample.
+fn reading(options: &LaunchOptions) -> Reading {
+    match (options.mode, &options.record) {
+        (Mode::Lockstep, Some(_)) => Reading::TimingAndLog,
+        _ => Reading::Everything,
+    }
+}
+
+/// The launcher's observer thread, subscribed before anything is published (it takes the
+/// options' tick sink when it joins the ticks live).
 fn start_observer(
     namespace: &str,
     done: &Arc<AtomicBool>,
     options: &mut LaunchOptions,
 ) -> Result<std::thread::JoinHandle<Result<Observed>>> {
     let (ready_tx, ready_rx) = mpsc::channel();
-    let (namespace, done, sink) = (namespace.to_owned(), done.clone(), options.sink.take());
+    let reading = reading(options);
+    let sink = match reading {
+        Reading::Everything => options.sink.take(),
+        Reading::TimingAndLog => None,
+    };
+    let (namespace, done) = (namespace.to_owned(), done.clone());
     let placement = (
         options.mode,
         options.scheduling.observer_cores().map(<[usize]>::to_vec),
     );
     let observer = std::thread::Builder::new()
         .name("observer".into())
-        .spawn(move || observe(namespace, ready_tx, done, sink, placement))?;
+        .spawn(move || observe(namespace, ready_tx, done, (reading, sink), placement))?;
     ready_rx.recv().context("observer thread")??;
     Ok(observer)
 }

@@ -1,9 +1,10 @@
-//! The launcher's observer: reads every channel of a run and joins the samples of each tick
-//! into a [`TickRecord`] for the summary (and the caller's [`TickSink`], e.g. `--trace`).
+//! The launcher's observer: reads the channels of a run and joins the samples of each tick
+//! into a [`TickRecord`] for the summary (and the caller's [`TickSink`], e.g. `--trace`) —
+//! live, or from the run's recording once it is finished ([`Reading`]).
 
-use anyhow::{anyhow, Result};
+use anyhow::{anyhow, Context, Result};
 use slipstream_ipc::{self as ipc, AllChannels, Stack};
-use slipstream_schemas::{Command, Estimate, Measurement, Timing, Truth};
+use slipstream_schemas::{Command, Estimate, Log, Measurement, Sample, Timing, Truth};
 use slipstream_sim::{SummaryBuilder, TickRecord, TickSink};
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -183,6 +184,11 @@ const MAX_OVERRUN_EVENTS: usize = 1000;
 const OVERRUN_SHADOW_TICKS: u64 = 10;
 
 impl Observed {
+    /// A tick completed `now`: the run's span runs from the first to the last.
+    fn mark_completed(&mut self, now: Instant) {
+        self.span = Some((self.span.map_or(now, |(first, _)| first), now));
+    }
+
     fn add_timing(&mut self, t: &Timing) {
         self.latencies_ns.push(t.loop_latency_ns);
         self.misses = self.misses.max(t.deadline_misses);
@@ -230,35 +236,84 @@ struct Pending {
     commands: VecDeque<Command>,
 }
 
+/// What the observer reads live.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Reading {
+    /// Every channel: the ticks are joined as the run goes.
+    Everything,
+    /// Timing and log alone, and the ticks joined from the recording once it is finished
+    /// ([`join_recording`]). For a recorded lockstep run: its publishers wait for every
+    /// subscriber, so the file holds every sample, and the loop's samples then have one
+    /// reader besides the loop (the recorder) instead of two (docs/recording.md#what-recording-costs-the-loop).
+    TimingAndLog,
+}
+
+/// The observer's subscriptions, as its [`Reading`] asks.
+enum Channels {
+    All(AllChannels),
+    TimingAndLog(ipc::Sub<Timing>, ipc::Sub<Log>),
+}
+
+impl Channels {
+    fn subscribe(stack: &Stack, reading: Reading) -> Result<Self> {
+        Ok(match reading {
+            Reading::Everything => Self::All(stack.subscribe_all()?),
+            Reading::TimingAndLog => {
+                Self::TimingAndLog(stack.observer_subscriber()?, stack.observer_subscriber()?)
+            }
+        })
+    }
+}
+
+/// Counts the logs and takes in the timings queued in shared memory; with nothing joined
+/// live, the first and the last timing mark the run's span.
+fn drain_timing_and_log(
+    timings: &ipc::Sub<Timing>,
+    logs: &ipc::Sub<Log>,
+    observed: &mut Observed,
+    marks_span: bool,
+) -> Result<()> {
+    while logs.receive()?.is_some() {
+        observed.seen[5] += 1;
+    }
+    while let Some(s) = timings.receive()? {
+        observed.seen[4] += 1;
+        observed.add_timing(s.payload());
+        if marks_span {
+            observed.mark_completed(Instant::now());
+        }
+    }
+    Ok(())
+}
+
 impl Pending {
     /// Moves everything queued in shared memory into the pending queues.
-    fn drain(&mut self, channels: &AllChannels, observed: &mut Observed) -> Result<()> {
-        let (measurements, truths, estimates, commands, timings, logs) = channels;
-        let seen = &mut observed.seen;
+    fn drain(&mut self, channels: &Channels, observed: &mut Observed) -> Result<()> {
+        let (measurements, truths, estimates, commands, timings, logs) = match channels {
+            Channels::All(all) => all,
+            Channels::TimingAndLog(timings, logs) => {
+                return drain_timing_and_log(timings, logs, observed, true)
+            }
+        };
         while let Some(s) = measurements.receive()? {
-            self.measurements.push_back(*s.payload());
-            seen[0] += 1;
+            self.push(*s.payload(), &mut observed.seen);
         }
         while let Some(s) = truths.receive()? {
-            self.truths.push_back(*s.payload());
-            seen[1] += 1;
+            self.push(*s.payload(), &mut observed.seen);
         }
         while let Some(s) = estimates.receive()? {
-            self.estimates.push_back(*s.payload());
-            seen[2] += 1;
+            self.push(*s.payload(), &mut observed.seen);
         }
         while let Some(s) = commands.receive()? {
-            self.commands.push_back(*s.payload());
-            seen[3] += 1;
+            self.push(*s.payload(), &mut observed.seen);
         }
-        while logs.receive()?.is_some() {
-            seen[5] += 1;
-        }
-        while let Some(s) = timings.receive()? {
-            observed.seen[4] += 1;
-            observed.add_timing(s.payload());
-        }
-        Ok(())
+        drain_timing_and_log(timings, logs, observed, false)
+    }
+
+    /// Queues one sample of a data channel, counting it.
+    fn push<T: Joined>(&mut self, sample: T, seen: &mut [u64; 6]) {
+        T::queue(self).push_back(sample);
+        seen[T::INDEX] += 1;
     }
 
     /// The next complete tick: one is complete when its command is in, since the other
@@ -299,6 +354,84 @@ fn drop_before<T>(queue: &mut VecDeque<T>, tick: u64, tick_of: impl Fn(&T) -> u6
     }
 }
 
+/// A data channel's sample type, which [`Pending`] queues until its tick is complete.
+trait Joined: Sample + Copy {
+    /// Its place in `TOPICS` (and in [`Observed::seen`]).
+    const INDEX: usize;
+    fn queue(pending: &mut Pending) -> &mut VecDeque<Self>;
+}
+
+macro_rules! joined {
+    ($($t:ty => $index:literal, $field:ident;)*) => {$(
+        impl Joined for $t {
+            const INDEX: usize = $index;
+            fn queue(pending: &mut Pending) -> &mut VecDeque<Self> {
+                &mut pending.$field
+            }
+        }
+    )*};
+}
+
+joined! {
+    Measurement => 0, measurements;
+    Truth => 1, truths;
+    Estimate => 2, estimates;
+    Command => 3, commands;
+}
+
+/// Decodes one recorded message of a data channel into the pending queues.
+fn push_recorded<T: Joined>(pending: &mut Pending, data: &[u8], seen: &mut [u64; 6]) -> Result<()> {
+    let sample = T::from_cdr(data).map_err(|e| anyhow!("a {} message: {e}", T::TOPIC))?;
+    pending.push(sample, seen);
+    Ok(())
+}
+
+/// Joins the ticks of a finished recording into `observed`'s summary and `sink`, as the live
+/// observer does with what it reads ([`Reading::TimingAndLog`]); the data channels' counts
+/// are the file's.
+pub(crate) fn join_recording(
+    path: &std::path::Path,
+    observed: &mut Observed,
+    mut sink: Option<Box<dyn TickSink>>,
+) -> Result<()> {
+    let context = || format!("reading the run's recording {}", path.display());
+    let bytes = std::fs::read(path).with_context(context)?;
+    let mut pending = Pending::default();
+    let mut failed = None;
+    let mut each = |message: &mcap::Message<'_>| -> Result<()> {
+        let (data, seen) = (&message.data[..], &mut observed.seen);
+        match message.channel.topic.as_str() {
+            Measurement::TOPIC => push_recorded::<Measurement>(&mut pending, data, seen)?,
+            Truth::TOPIC => push_recorded::<Truth>(&mut pending, data, seen)?,
+            Estimate::TOPIC => push_recorded::<Estimate>(&mut pending, data, seen)?,
+            Command::TOPIC => push_recorded::<Command>(&mut pending, data, seen)?,
+            _ => return Ok(()), // timing and log: read live
+        }
+        while let Some(record) = pending.next_complete() {
+            observed.summary.add(&record);
+            if let Some(sink) = &mut sink {
+                sink.tick(&record)?;
+            }
+        }
+        Ok(())
+    };
+    slipstream_recorder::for_each_checked_message(&bytes, |message| {
+        if failed.is_none() {
+            failed = each(message).err();
+        }
+    })
+    .map_err(|e| anyhow!("{e}"))
+    .with_context(context)?;
+    if let Some(e) = failed {
+        return Err(e.context(context()));
+    }
+    observed.final_truth = pending.truths.back().copied();
+    if let Some(sink) = &mut sink {
+        sink.finish()?;
+    }
+    Ok(())
+}
+
 /// Keeps an observer thread off the loop's core in realtime; in lockstep only `--affinity`
 /// places it.
 fn place_observer((mode, cores): (slipstream_run::Mode, Option<Vec<usize>>)) {
@@ -314,19 +447,19 @@ fn place_observer((mode, cores): (slipstream_run::Mode, Option<Vec<usize>>)) {
     }
 }
 
-/// Subscribes to every channel (telling `ready` once it has) and joins the samples of each
-/// tick until `done` is set.
+/// Subscribes to the channels `reading` names (telling `ready` once it has) and joins the
+/// samples of each tick until `done` is set.
 pub(crate) fn observe(
     namespace: String,
     ready: mpsc::Sender<Result<()>>,
     done: Arc<AtomicBool>,
-    mut sink: Option<Box<dyn TickSink>>,
+    (reading, mut sink): (Reading, Option<Box<dyn TickSink>>),
     placement: (slipstream_run::Mode, Option<Vec<usize>>),
 ) -> Result<Observed> {
     place_observer(placement);
     let setup = || -> Result<_> {
         let stack = Stack::new(&namespace, "observer")?;
-        let channels = stack.subscribe_all()?;
+        let channels = Channels::subscribe(&stack, reading)?;
         Ok((stack, channels))
     };
     let (_stack, channels) = match setup() {
@@ -348,8 +481,7 @@ pub(crate) fn observe(
         while let Some(record) = pending.next_complete() {
             observed.summary.add(&record);
             observed.attribution.completed(&record);
-            let now = Instant::now();
-            observed.span = Some((observed.span.map_or(now, |(first, _)| first), now));
+            observed.mark_completed(Instant::now());
             if let Some(sink) = &mut sink {
                 sink.tick(&record)?;
             }
@@ -358,7 +490,9 @@ pub(crate) fn observe(
             .attribution
             .attribute(&mut observed.miss_causes, finishing);
         if finishing {
-            observed.final_truth = pending.truths.back().copied();
+            if reading == Reading::Everything {
+                observed.final_truth = pending.truths.back().copied();
+            }
             if let Some(sink) = &mut sink {
                 sink.finish()?;
             }
@@ -400,6 +534,87 @@ mod tests {
             overrun_ns,
             ..Timing::default()
         }
+    }
+
+    /// The ticks a sink was given, shared with the test.
+    struct Ticks(std::sync::Arc<std::sync::Mutex<Vec<u64>>>);
+
+    impl TickSink for Ticks {
+        fn tick(&mut self, record: &TickRecord) -> std::io::Result<()> {
+            let k = record.command.tick;
+            let same = [
+                record.measurement.tick,
+                record.truth.tick,
+                record.estimate.tick,
+            ];
+            assert_eq!(same, [k; 3], "one tick's samples joined");
+            self.0.lock().unwrap().push(k);
+            Ok(())
+        }
+        fn finish(&mut self) -> std::io::Result<()> {
+            Ok(())
+        }
+    }
+
+    /// A recording of `ticks` ticks written in the recorder's order: each 2 ms pass drains the
+    /// measurements first and the commands last, so a pass holds commands of fewer ticks.
+    fn recording(path: &std::path::Path, ticks: u64) {
+        use slipstream_recorder::{Compress, Recorder};
+        let mut recorder =
+            Recorder::create_with(path, &Default::default(), 0, Compress::AtFinish).unwrap();
+        macro_rules! put {
+            ($sample:ident, $k:expr) => {
+                let sample = $sample {
+                    tick: $k,
+                    ..Default::default()
+                };
+                recorder.record(&sample, $k, 0).unwrap()
+            };
+        }
+        let mut commanded = 0;
+        for pass in (0..ticks).step_by(3) {
+            for k in pass..(pass + 3).min(ticks) {
+                put!(Measurement, k);
+                put!(Truth, k);
+            }
+            let upto = (pass + 2).min(ticks);
+            for k in commanded..upto {
+                put!(Estimate, k);
+                put!(Command, k);
+            }
+            commanded = commanded.max(upto);
+        }
+        for k in commanded..ticks {
+            put!(Estimate, k);
+            put!(Command, k);
+        }
+        put!(Truth, ticks); // the plant's state after the last command
+        recorder.finish().unwrap();
+    }
+
+    #[test]
+    fn a_recordings_ticks_join_as_the_live_observer_joins_them() {
+        let dir = std::env::temp_dir().join(format!("slipstream-join-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("run.mcap");
+        recording(&path, 10);
+        let (mut observed, seen) = (Observed::default(), std::sync::Arc::default());
+        join_recording(
+            &path,
+            &mut observed,
+            Some(Box::new(Ticks(std::sync::Arc::clone(&seen)))),
+        )
+        .unwrap();
+        assert_eq!(*seen.lock().unwrap(), (0..10).collect::<Vec<_>>());
+        assert_eq!(&observed.seen[..4], &[10, 11, 10, 10]);
+        assert_eq!(observed.final_truth.map(|t| t.tick), Some(10));
+
+        // A file cut short is refused by its name, not joined in part.
+        let bytes = std::fs::read(&path).unwrap();
+        std::fs::write(&path, &bytes[..bytes.len() / 2]).unwrap();
+        let e = join_recording(&path, &mut Observed::default(), None).unwrap_err();
+        assert!(format!("{e:#}").contains("run.mcap"), "{e:#}");
+        std::fs::remove_dir_all(dir).unwrap();
     }
 
     #[test]

@@ -32,6 +32,10 @@ pub struct ServiceArgs {
     /// milliseconds, so no process of the loop spends a system call a tick on them.
     #[arg(long, default_value_t = 1)]
     pub observers: usize,
+    /// Of those, the ones that read the data channels too (measurement, truth, estimate,
+    /// command); the others read timing and log alone. All of them when not given.
+    #[arg(long)]
+    pub data_observers: Option<usize>,
     #[command(flatten)]
     pub scheduling: Scheduling,
     /// The launcher's pid: the process ends with it.
@@ -111,16 +115,17 @@ fn at_least(peers: (usize, usize), min: (usize, usize)) -> bool {
 }
 
 /// Waits until every peer of the plant listens: a sample nobody reads yet would be lost.
-fn wait_for_peers(stack: &Stack, observers: usize) -> Result<()> {
-    let o = observers;
+fn wait_for_peers(stack: &Stack, observers: usize, data_observers: Option<usize>) -> Result<()> {
+    let (o, d) = (observers, data_observers.unwrap_or(observers));
     let started = Instant::now();
     loop {
-        // Observers (the launcher, the recorder) read every channel.
-        // The estimator subscribes to truth (when its variant reads it) before measurements.
-        let ready = stack.peers::<Measurement>()?.1 >= 2 + o
-            && stack.peers::<Truth>()?.1 >= o
-            && at_least(stack.peers::<Estimate>()?, (1, 1 + o))
-            && at_least(stack.peers::<Command>()?, (1, 1 + o))
+        // Observers (the launcher, the recorder) read timing and log, and `d` of them the
+        // data channels. The estimator subscribes to truth (when its variant reads it) before
+        // measurements.
+        let ready = stack.peers::<Measurement>()?.1 >= 2 + d
+            && stack.peers::<Truth>()?.1 >= d
+            && at_least(stack.peers::<Estimate>()?, (1, 1 + d))
+            && at_least(stack.peers::<Command>()?, (1, 1 + d))
             && stack.peers::<Timing>()?.1 >= o
             && stack.peers::<Log>()?.1 >= o
             && stack.listeners(Wake::Estimator)? >= 1
@@ -277,7 +282,7 @@ pub fn plant(args: &ServiceArgs) -> Result<()> {
     let wake_me = Waiter::new(&listener, &waitset)?;
     let ports = PlantPorts::open(&stack)?;
     let mut plant = Plant::new(config.scenario.plant_config(config.seed()))?;
-    wait_for_peers(&stack, args.observers)?;
+    wait_for_peers(&stack, args.observers, args.data_observers)?;
     let realtime = args.mode == Mode::Realtime;
     if realtime {
         realtime_scheduling(Role::Plant, &args.scheduling);
