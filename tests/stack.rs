@@ -33,65 +33,69 @@ fn temp(name: &str) -> PathBuf {
     std::env::temp_dir().join(format!("slipstream-stack-{}-{name}", std::process::id()))
 }
 
+/// How a lockstep run is held against sim.
+#[derive(Clone, Copy, PartialEq)]
+enum Joined {
+    /// With `--trace`: the launcher's observer joins the ticks live, and the trace must equal
+    /// sim's byte for byte.
+    Live,
+    /// Recorded, with no trace: the ticks are joined from the file once the run is over
+    /// (docs/recording.md#what-recording-costs-the-loop).
+    FromRecording,
+}
+
 #[test]
 fn lockstep_run_equals_sim_bit_for_bit() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    // A recorded run's ticks are joined from its file once it is over, an unrecorded one's
-    // live by the launcher's observer (docs/recording.md#what-recording-costs-the-loop): both
-    // must give sim's summary and trace.
-    let (recorded, live): (&[&str], &[&str]) = (&[], &["--no-record"]);
-    for (scenario, estimator, recording) in [
-        ("dws", "rls", recorded),
-        ("wdw", "rls", live),
-        ("dws", "kal", recorded),
-        ("sws", "kal", live),
-        ("sds", "fuse", recorded),
-        ("dsw", "esc", recorded),
-        ("wds", "mlp-r", recorded),
+    use Joined::{FromRecording, Live};
+    for (scenario, estimator, joined) in [
+        ("dws", "rls", Live),
+        ("wdw", "rls", FromRecording),
+        ("dws", "kal", FromRecording),
+        ("sws", "kal", Live),
+        ("sds", "fuse", FromRecording),
+        ("dsw", "esc", Live),
+        ("wds", "mlp-r", FromRecording),
         // The two that read the plant's truth, which only their estimator process subscribes to.
-        ("dws", "gt", recorded),
-        ("sds", "oracle", live),
+        ("dws", "gt", Live),
+        ("sds", "oracle", FromRecording),
     ] {
         let (run_trace, sim_trace) = (
             temp(&format!("run-{scenario}-{estimator}.csv")),
             temp(&format!("sim-{scenario}-{estimator}.csv")),
         );
-        let args = [
-            "--scenario",
-            scenario,
-            "--estimator",
-            estimator,
-            "--json",
-            "--trace",
-        ];
-        let run = json(
-            &slipstream()
-                .arg("run")
-                .args(args)
-                .arg(&run_trace)
-                .args(recording)
-                .output()
-                .unwrap(),
-        );
-        assert_eq!(
-            run.get("recording").is_some_and(|r| !r.is_null()),
-            recording.is_empty(),
-            "{scenario}/{estimator}: recorded or not as asked"
-        );
+        let args = ["--scenario", scenario, "--estimator", estimator, "--json"];
+        let mut run = slipstream();
+        run.arg("run").args(args);
+        if joined == Live {
+            run.arg("--trace").arg(&run_trace);
+        }
+        let run = json(&run.output().unwrap());
         let sim = json(
             &slipstream()
                 .arg("sim")
                 .args(args)
+                .arg("--trace")
                 .arg(&sim_trace)
                 .output()
                 .unwrap(),
         );
         assert_eq!(run["mode"], "lockstep");
+        assert!(
+            run["recording"].is_string(),
+            "{scenario}/{estimator}: recorded"
+        );
+        let from = if joined == Live { "live" } else { "recording" };
+        assert_eq!(run["ticks_from"], from, "{scenario}/{estimator}");
         for field in [
             "ticks",
             "stopped",
             "wheel_locked",
             "locked_ticks",
+            "longest_lock_ticks",
+            "releases",
+            "sigma_ticks",
+            "within_2_sigma_ticks",
             "stop_distance_m",
             "stop_time_s",
             "rmse",
@@ -100,18 +104,17 @@ fn lockstep_run_equals_sim_bit_for_bit() {
         ] {
             assert_eq!(run[field], sim[field], "{scenario}/{estimator}: {field}");
         }
-        let (a, b) = (
-            std::fs::read(&run_trace).unwrap(),
-            std::fs::read(&sim_trace).unwrap(),
-        );
-        assert!(
-            a == b,
-            "{scenario}/{estimator}: the truth and command streams differ"
-        );
-        assert!(a.len() > 100_000);
-        for path in [run_trace, sim_trace] {
-            std::fs::remove_file(path).unwrap();
+        assert_eq!(run["published"], run["recorded"], "{scenario}/{estimator}");
+        let sim_trace_bytes = std::fs::read(&sim_trace).unwrap();
+        assert!(sim_trace_bytes.len() > 100_000);
+        if joined == Live {
+            assert!(
+                std::fs::read(&run_trace).unwrap() == sim_trace_bytes,
+                "{scenario}/{estimator}: the truth and command streams differ"
+            );
+            std::fs::remove_file(run_trace).unwrap();
         }
+        std::fs::remove_file(sim_trace).unwrap();
     }
 }
 

@@ -115,6 +115,9 @@ pub struct StackSummary {
     /// Messages recorded per topic.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub recorded: Option<BTreeMap<String, u64>>,
+    /// Where the summary's ticks were joined: `live` by the launcher's observer, or from the
+    /// `recording` once it was finished (docs/recording.md#what-recording-costs-the-loop).
+    pub ticks_from: &'static str,
     /// The live view, if the run had one.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub live: Option<LiveSummary>,
@@ -546,12 +549,12 @@ fn supervise(
 /// the ticks in its file) and what the recorder counted.
 fn summarise(
     config: &RunConfig,
-    options: &mut LaunchOptions,
+    (options, reading): (&mut LaunchOptions, Reading),
     mut observed: Observed,
     recorded: Option<BTreeMap<String, u64>>,
 ) -> Result<StackSummary> {
     let (mode, record) = (options.mode, options.record.as_deref());
-    if let (Reading::TimingAndLog, Some(path)) = (reading(options), record) {
+    if let (Reading::TimingAndLog, Some(path)) = (reading, record) {
         join_recording(path, &mut observed, options.sink.take())?;
     }
     let final_truth = observed
@@ -614,6 +617,10 @@ fn summarise(
         recording: record.map(|p| p.display().to_string()),
         published,
         recorded,
+        ticks_from: match reading {
+            Reading::Everything => "live",
+            Reading::TimingAndLog => "recording",
+        },
         live: None,
         estimator_cmd: None,
     })
@@ -664,7 +671,8 @@ pub fn launch(spec: &RunSpec, mut options: LaunchOptions) -> Result<StackSummary
     let namespace = new_namespace(start_epoch_ns);
     let supervisor = Stack::new(&namespace, "launcher")?;
     let done = Arc::new(AtomicBool::new(false));
-    let observer = start_observer(&namespace, &done, &mut options)?;
+    let reading = reading(&options);
+    let observer = start_observer(&namespace, &done, &mut options, reading)?;
 
     let mut children: Vec<(Role, Child)> = Vec::new();
     let live_out = start_observing_processes(
@@ -678,7 +686,7 @@ pub fn launch(spec: &RunSpec, mut options: LaunchOptions) -> Result<StackSummary
     // watches, so the plant does not wait for it); the observer reads the data channels only
     // when it joins the ticks live.
     let observers = 1 + usize::from(options.record.is_some());
-    let data_observers = match reading(&options) {
+    let data_observers = match reading {
         Reading::Everything => observers,
         Reading::TimingAndLog => observers - 1,
     };
@@ -709,7 +717,12 @@ pub fn launch(spec: &RunSpec, mut options: LaunchOptions) -> Result<StackSummary
     if let Err(e) = outcome {
         return Err(failure(e, cleaned, options.estimator_cmd.as_deref()));
     }
-    let mut summary = summarise(&config, &mut options, observed?, recorded.transpose()?)?;
+    let mut summary = summarise(
+        &config,
+        (&mut options, reading),
+        observed?,
+        recorded.transpose()?,
+    )?;
     if let Some(live) = &options.live {
         summary.live = Some(ended_live(live, live_report, live_died));
     }
@@ -785,10 +798,11 @@ impl Binaries {
 }
 
 /// What the launcher's observer reads live: a recorded lockstep run's ticks are joined from
-/// its file afterwards, where the recorder has put every sample.
+/// its file afterwards, where the recorder has put every sample — unless a tick sink (a
+/// `--trace` file) is to grow as the run goes, and to hold the ticks up to a failure.
 fn reading(options: &LaunchOptions) -> Reading {
-    match (options.mode, &options.record) {
-        (Mode::Lockstep, Some(_)) => Reading::TimingAndLog,
+    match (options.mode, &options.record, &options.sink) {
+        (Mode::Lockstep, Some(_), None) => Reading::TimingAndLog,
         _ => Reading::Everything,
     }
 }
@@ -799,9 +813,9 @@ fn start_observer(
     namespace: &str,
     done: &Arc<AtomicBool>,
     options: &mut LaunchOptions,
+    reading: Reading,
 ) -> Result<std::thread::JoinHandle<Result<Observed>>> {
     let (ready_tx, ready_rx) = mpsc::channel();
-    let reading = reading(options);
     let sink = match reading {
         Reading::Everything => options.sink.take(),
         Reading::TimingAndLog => None,
