@@ -1,12 +1,13 @@
 //! Variants as named configurations of the one estimator pipeline.
 
+use crate::filters::OutputFilter;
 use crate::learned::{self, Learned, LearnedConfig, ModelError, NetworkKind};
 use crate::variants::{
     ChangeDetection, EscConfig, ExtremumSeeking, FixedSetPoint, FuseConfig, Fused, GroundTruth,
     NoiseAdaptation, OptimalSlipEstimator, Rls, RlsConfig,
 };
 use crate::{Estimator, InverseModelConfig};
-use slipstream_schemas::VariantCode;
+use slipstream_schemas::{VariantCode, TICK_S};
 use slipstream_vehicle::Vehicle;
 
 /// Everything that defines an estimator: the variant and its settings.
@@ -25,6 +26,9 @@ pub struct EstimatorConfig {
     pub esc: EscConfig,
     /// Time constant of the output low-pass 1 / (τ s + 1); `None` leaves the output unfiltered.
     pub output_filter_tau_s: Option<f64>,
+    /// How many times `output_filter_tau_s` the filter may average for as the variant's measured
+    /// noise grows (τ · min(noise factor, this); 1 keeps τ fixed; docs/estimators.md#output-filter).
+    pub output_filter_max_stretch: f64,
 }
 
 /// Why an estimator could not be built.
@@ -37,6 +41,8 @@ pub enum BuildError {
     FixedSlip(f64),
     #[error("output filter time constant {0} s must be finite and positive")]
     FilterTau(f64),
+    #[error("output filter stretch {0} must be finite and at least 1")]
+    FilterStretch(f64),
     #[error("fuse: {0}")]
     Fuse(String),
     #[error("esc: {0}")]
@@ -50,6 +56,8 @@ impl EstimatorConfig {
     pub const OUTPUT_FILTER_TAU_S: f64 = 0.15;
     /// Default set point of `fixed`: a typical fixed-slip anti-skid target.
     pub const DEFAULT_FIXED_SLIP: f64 = 0.1;
+    /// Most the output filter of `fuse` stretches under noise (docs/estimators.md#output-filter).
+    pub const FUSE_FILTER_MAX_STRETCH: f64 = 3.0;
     /// σ of `fixed`: its 2σ band holds λ* on 90 % of the generalisation sweep's ticks
     /// (docs/estimators.md#fixed).
     pub const FIXED_SIGMA: f64 = 0.15;
@@ -101,7 +109,18 @@ impl EstimatorConfig {
             fuse: FuseConfig::DEFAULT,
             esc: EscConfig::DEFAULT,
             output_filter_tau_s: filtered.then_some(Self::OUTPUT_FILTER_TAU_S),
+            output_filter_max_stretch: if variant == VariantCode::Fuse {
+                Self::FUSE_FILTER_MAX_STRETCH
+            } else {
+                1.0
+            },
         }
+    }
+
+    /// The output filter these settings ask for, if any.
+    pub(crate) fn output_filter(&self) -> Option<OutputFilter> {
+        self.output_filter_tau_s
+            .map(|tau| OutputFilter::new(tau, self.output_filter_max_stretch, TICK_S))
     }
 
     /// Variants this build can run.
@@ -120,6 +139,10 @@ impl EstimatorConfig {
             if !(tau.is_finite() && tau > 0.0) {
                 return Err(BuildError::FilterTau(tau));
             }
+        }
+        let stretch = self.output_filter_max_stretch;
+        if !(stretch.is_finite() && stretch >= 1.0) {
+            return Err(BuildError::FilterStretch(stretch));
         }
         if self.variant == VariantCode::Fixed && !(self.fixed_slip > 0.0 && self.fixed_slip < 1.0) {
             return Err(BuildError::FixedSlip(self.fixed_slip));
@@ -185,7 +208,7 @@ impl EstimatorConfig {
             vehicle,
             self.inverse_model,
             core,
-            self.output_filter_tau_s,
+            self.output_filter(),
         ))
     }
 }

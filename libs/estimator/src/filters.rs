@@ -38,6 +38,66 @@ impl LowPass {
     }
 }
 
+/// The output filter: a [`LowPass`] of time constant τ₀ whose τ grows with the noise the
+/// variant measures, τ = τ₀ · min(f, `max_stretch`) for a noise factor f ≥ 1 (1 at the noise
+/// the variant was tuned at; docs/estimators.md#output-filter). The noisier the pairs, the
+/// less a single estimate is worth and the longer the filter averages.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OutputFilter {
+    low_pass: LowPass,
+    tau_s: f64,
+    dt_s: f64,
+    max_stretch: f64,
+    stretch: f64,
+}
+
+impl OutputFilter {
+    /// A filter of time constant `tau_s` at the tuned noise, at most `max_stretch` times that.
+    pub fn new(tau_s: f64, max_stretch: f64, dt_s: f64) -> Self {
+        Self {
+            low_pass: LowPass::new(tau_s, dt_s),
+            tau_s,
+            dt_s,
+            max_stretch: max_stretch.max(1.0),
+            stretch: 1.0,
+        }
+    }
+
+    /// Follows the variant's noise factor (a factor that is not finite counts as 1).
+    #[inline]
+    pub fn follow_noise(&mut self, factor: f64) {
+        let factor = if factor.is_finite() { factor } else { 1.0 };
+        let stretch = factor.clamp(1.0, self.max_stretch);
+        if stretch != self.stretch {
+            self.stretch = stretch;
+            self.low_pass = LowPass {
+                state: self.low_pass.state,
+                ..LowPass::new(self.tau_s * stretch, self.dt_s)
+            };
+        }
+    }
+
+    /// The time constant in use [s].
+    pub fn tau_s(&self) -> f64 {
+        self.tau_s * self.stretch
+    }
+
+    #[inline]
+    pub fn update(&mut self, input: f64) -> f64 {
+        self.low_pass.update(input)
+    }
+
+    pub fn value(&self) -> Option<f64> {
+        self.low_pass.value()
+    }
+
+    pub fn reset(&mut self) {
+        self.low_pass.reset();
+        self.stretch = 1.0;
+        self.low_pass = LowPass::new(self.tau_s, self.dt_s);
+    }
+}
+
 /// Band-limited differentiator s / (τ s + 1)² (the authors' τ = 0.01 s), realised as two
 /// cascaded first-order lags x₁ = u / (τ s + 1), x₂ = x₁ / (τ s + 1), whose derivative is
 /// ẋ₂ = (x₁ − x₂) / τ. It gives the derivative and the twice-lagged input, so a signal combined
@@ -146,5 +206,38 @@ mod tests {
             y = lp.update(1.0);
         }
         assert!((y - (1.0 - (-1.0f64).exp())).abs() < 1e-9, "{y}");
+    }
+
+    /// The step response after `ticks` ticks of a filter that has seen 0, at noise `factor`.
+    fn step(filter: &mut OutputFilter, factor: f64, ticks: usize) -> f64 {
+        filter.update(0.0);
+        filter.follow_noise(factor);
+        (0..ticks).fold(0.0, |_, _| filter.update(1.0))
+    }
+
+    #[test]
+    fn the_output_filter_averages_longer_under_noise_up_to_its_bound() {
+        let e = 1.0 - (-1.0f64).exp();
+        let mut f = OutputFilter::new(0.15, 2.0, 1e-3);
+        // At or below the tuned noise (and for a factor that is not finite): τ itself.
+        for factor in [1.0, 0.3, f64::NAN] {
+            f.reset();
+            assert!((step(&mut f, factor, 150) - e).abs() < 1e-9, "{factor}");
+            assert_eq!(f.tau_s(), 0.15);
+        }
+        // 1.5 times the noise: τ 0.225 s; 5 times: the bound, 0.3 s.
+        f.reset();
+        assert!((step(&mut f, 1.5, 225) - e).abs() < 1e-9);
+        f.reset();
+        assert!((step(&mut f, 5.0, 300) - e).abs() < 1e-9);
+        assert_eq!(f.tau_s(), 0.3);
+        // A stretch keeps the output where it is: no jump when the noise changes.
+        let before = f.value().unwrap();
+        f.follow_noise(1.0);
+        assert_eq!(f.value(), Some(before));
+        assert_eq!(f.tau_s(), 0.15);
+        // A bound of 1 never stretches.
+        let mut fixed = OutputFilter::new(0.15, 1.0, 1e-3);
+        assert!((step(&mut fixed, 5.0, 150) - e).abs() < 1e-9);
     }
 }

@@ -1,10 +1,9 @@
 //! The estimator pipeline: inverse model → variant → output filter → estimate sample.
 
-use crate::filters::LowPass;
+use crate::filters::OutputFilter;
 use crate::learned::Learned;
 use crate::variants::{EstimatorInput, OptimalSlipEstimator, RawEstimate};
 use crate::{BuildError, EstimatorConfig, InverseModel, InverseModelConfig, SlipFriction};
-use slipstream_schemas::TICK_S;
 use slipstream_schemas::{Estimate, Measurement, VariantCode};
 use slipstream_vehicle::Vehicle;
 
@@ -12,7 +11,7 @@ use slipstream_vehicle::Vehicle;
 pub struct Estimator {
     inverse: InverseModel,
     core: Box<dyn OptimalSlipEstimator>,
-    output_filter: Option<LowPass>,
+    output_filter: Option<OutputFilter>,
 }
 
 impl std::fmt::Debug for Estimator {
@@ -28,12 +27,12 @@ impl Estimator {
         vehicle: Vehicle,
         inverse: InverseModelConfig,
         core: Box<dyn OptimalSlipEstimator>,
-        output_filter_tau_s: Option<f64>,
+        output_filter: Option<OutputFilter>,
     ) -> Self {
         Self {
             inverse: InverseModel::new(vehicle, inverse),
             core,
-            output_filter: output_filter_tau_s.map(|tau| LowPass::new(tau, TICK_S)),
+            output_filter,
         }
     }
 
@@ -60,6 +59,9 @@ impl Estimator {
         let raw = self
             .core
             .estimate(&input(measurement, &pair, true_optimal_slip));
+        if let Some(filter) = &mut self.output_filter {
+            filter.follow_noise(self.core.noise_factor());
+        }
         let mut estimate = output(
             measurement,
             &pair,
@@ -125,7 +127,7 @@ fn output(
     measurement: &Measurement,
     pair: &SlipFriction,
     mut raw: RawEstimate,
-    filter: &mut Option<LowPass>,
+    filter: &mut Option<OutputFilter>,
     variant: VariantCode,
 ) -> Estimate {
     let reference = matches!(variant, VariantCode::Gt | VariantCode::Oracle);
@@ -175,7 +177,7 @@ struct Member {
     /// Index of its inverse model in [`Bank::inverse`].
     inverse: usize,
     source: Source,
-    filter: Option<LowPass>,
+    filter: Option<OutputFilter>,
     raw: RawEstimate,
 }
 
@@ -221,9 +223,7 @@ impl Bank {
                 variant: config.variant,
                 inverse: index,
                 source,
-                filter: config
-                    .output_filter_tau_s
-                    .map(|tau| LowPass::new(tau, TICK_S)),
+                filter: config.output_filter(),
                 raw: RawEstimate::INVALID,
             });
         }
@@ -272,6 +272,9 @@ impl Bank {
         // Own answers first, so that mlp-d can read the kal it shares passes with.
         for member in &mut self.members {
             let pair = &self.inverse[member.inverse].2;
+            if let (Source::Own(core), Some(filter)) = (&member.source, &mut member.filter) {
+                filter.follow_noise(core.noise_factor());
+            }
             let input = input(measurement, pair, true_optimal_slip);
             member.raw = match &mut member.source {
                 Source::Own(core) => core.estimate(&input),

@@ -150,6 +150,13 @@ impl OptimalSlipEstimator for Fused {
         fused
     }
 
+    /// The noisier of its parts' (its `rls-cd` part measures it).
+    fn noise_factor(&self) -> f64 {
+        self.parts[0]
+            .noise_factor()
+            .max(self.parts[1].noise_factor())
+    }
+
     fn reset(&mut self) {
         for part in &mut self.parts {
             part.reset();

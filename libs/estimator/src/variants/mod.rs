@@ -75,4 +75,11 @@ pub trait OptimalSlipEstimator: Send {
 
     /// Back to the state before the first tick.
     fn reset(&mut self);
+
+    /// How far the noise of the pairs, as the variant measures it, is above the noise it was
+    /// tuned at: 1 at or below it, and for a variant that does not measure it. The output
+    /// filter of a variant that asks for it averages longer when it is above 1.
+    fn noise_factor(&self) -> f64 {
+        1.0
+    }
 }

@@ -235,7 +235,7 @@ impl Rls {
 
     /// How far the measured noise is above the reference: 1 at or below it (or without the
     /// adaptation).
-    fn noise_factor(&self) -> f64 {
+    fn measured_noise_factor(&self) -> f64 {
         self.config
             .noise_adaptation
             .map_or(1.0, |n| (self.noise_level / n.reference).max(1.0))
@@ -287,7 +287,7 @@ impl Rls {
             let clipped = innovation.abs().min(3.0 * self.noise_level);
             self.noise_level += noise.rate * (clipped - self.noise_level);
         }
-        let noise = self.noise_factor();
+        let noise = self.measured_noise_factor();
         if let Some(change) = self.config.change_detection {
             self.surprised = if innovation.abs() > change.innovation * noise {
                 self.surprised + 1
@@ -342,6 +342,10 @@ impl OptimalSlipEstimator for Rls {
             sigma: self.sigma,
             valid: true,
         }
+    }
+
+    fn noise_factor(&self) -> f64 {
+        self.measured_noise_factor()
     }
 
     fn reset(&mut self) {
@@ -424,6 +428,12 @@ mod tests {
     /// deviation `sigma`, low-passed over about ten ticks as the inverse model's differentiator
     /// leaves it (deterministic); its restarts and its final peak.
     fn held(sigma: f64, adapt: bool) -> (u64, f64) {
+        let (restarts, peak, _) = held_with_noise(sigma, adapt);
+        (restarts, peak)
+    }
+
+    /// [`held`], and the noise factor it ends with.
+    fn held_with_noise(sigma: f64, adapt: bool) -> (u64, f64, f64) {
         let friction = Friction::of_surface(SurfaceCode::DryAsphalt).unwrap();
         let mut rls = Rls::new(RlsConfig {
             change_detection: Some(ChangeDetection::DEFAULT),
@@ -451,7 +461,17 @@ mod tests {
             rls.update(slip, friction.mu(slip) + noise);
             peak = rls.peaks.peak(&rls.theta);
         }
-        (rls.restarts(), peak)
+        (rls.restarts(), peak, rls.noise_factor())
+    }
+
+    #[test]
+    fn the_noise_factor_is_one_at_the_tuned_noise_and_grows_with_it() {
+        let tuned = held_with_noise(0.003, true).2;
+        let (ten, twenty) = (held_with_noise(0.03, true).2, held_with_noise(0.06, true).2);
+        assert_eq!(tuned, 1.0);
+        assert!(ten > 2.0 && twenty > 1.5 * ten, "{ten} {twenty}");
+        // Without the adaptation the variant does not measure it.
+        assert_eq!(held_with_noise(0.03, false).2, 1.0);
     }
 
     #[test]
