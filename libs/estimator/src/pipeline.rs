@@ -272,9 +272,6 @@ impl Bank {
         // Own answers first, so that mlp-d can read the kal it shares passes with.
         for member in &mut self.members {
             let pair = &self.inverse[member.inverse].2;
-            if let (Source::Own(core), Some(filter)) = (&member.source, &mut member.filter) {
-                filter.follow_noise(core.noise_factor());
-            }
             let input = input(measurement, pair, true_optimal_slip);
             member.raw = match &mut member.source {
                 Source::Own(core) => core.estimate(&input),
@@ -291,6 +288,10 @@ impl Bank {
         }
         for (member, out) in self.members.iter_mut().zip(out) {
             let pair = &self.inverse[member.inverse].2;
+            // After this tick's estimate, as `Estimator::step` does.
+            if let (Source::Own(core), Some(filter)) = (&member.source, &mut member.filter) {
+                filter.follow_noise(core.noise_factor());
+            }
             *out = output(
                 measurement,
                 pair,
