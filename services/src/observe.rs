@@ -593,6 +593,15 @@ mod tests {
     }
 
     #[test]
+    fn each_data_channel_counts_in_its_topics_place() {
+        use slipstream_schemas::TOPICS;
+        assert_eq!(TOPICS[Measurement::INDEX], Measurement::TOPIC);
+        assert_eq!(TOPICS[Truth::INDEX], Truth::TOPIC);
+        assert_eq!(TOPICS[Estimate::INDEX], Estimate::TOPIC);
+        assert_eq!(TOPICS[Command::INDEX], Command::TOPIC);
+    }
+
+    #[test]
     fn a_recordings_ticks_join_as_the_live_observer_joins_them() {
         let dir = std::env::temp_dir().join(format!("slipstream-join-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
