@@ -549,13 +549,14 @@ fn supervise(
 /// the ticks in its file) and what the recorder counted.
 fn summarise(
     config: &RunConfig,
-    (options, reading): (&mut LaunchOptions, Reading),
+    (options, reading): (&LaunchOptions, Reading),
     mut observed: Observed,
     recorded: Option<BTreeMap<String, u64>>,
 ) -> Result<StackSummary> {
     let (mode, record) = (options.mode, options.record.as_deref());
     if let (Reading::TimingAndLog, Some(path)) = (reading, record) {
-        join_recording(path, &mut observed, options.sink.take())?;
+        // No tick sink: a run with one joins its ticks live (see `reading`).
+        join_recording(path, &mut observed, None)?;
     }
     let final_truth = observed
         .final_truth
@@ -719,7 +720,7 @@ pub fn launch(spec: &RunSpec, mut options: LaunchOptions) -> Result<StackSummary
     }
     let mut summary = summarise(
         &config,
-        (&mut options, reading),
+        (&options, reading),
         observed?,
         recorded.transpose()?,
     )?;

@@ -91,8 +91,8 @@ impl OutputFilter {
         self.low_pass.value()
     }
 
+    /// Back to no state, at τ₀.
     pub fn reset(&mut self) {
-        self.low_pass.reset();
         self.stretch = 1.0;
         self.low_pass = LowPass::new(self.tau_s, self.dt_s);
     }
