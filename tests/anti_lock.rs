@@ -28,13 +28,7 @@ fn with_the_guard_no_lock_outlasts_the_oracle_and_without_it_the_locks_come_back
         let oracle = sim(scenario, VariantCode::Oracle, true);
         for variant in [VariantCode::Gt, VariantCode::RlsCd, VariantCode::Fuse] {
             let guarded = sim(scenario, variant, true);
-            // dws is the one miss of rls-cd and fuse: their set point lags the change from wet
-            // to snow and the wheel locks for 22 ms where the oracle's does not (BENCHMARKS.md).
-            let bound = if scenario == "dws" && variant != VariantCode::Gt {
-                25
-            } else {
-                oracle.locked_ticks + DETECTION_TICKS
-            };
+            let bound = oracle.locked_ticks + DETECTION_TICKS;
             assert!(
                 guarded.locked_ticks <= bound,
                 "{scenario}/{variant}: locked {} ticks, the oracle {}",
@@ -52,10 +46,15 @@ fn with_the_guard_no_lock_outlasts_the_oracle_and_without_it_the_locks_come_back
             assert_eq!(plain.releases, 0);
         }
     }
-    // Where the actuator allows it, no lock at all.
+    // Where the actuator allows it, no lock at all. On dws that takes the guard's resume below
+    // a slipperier runway's peak after the change from dry to wet: resumed at the dry set
+    // point, rls-cd and fuse fitted the wet peak 0.01 high and met the snow at a slip from
+    // which the same release still let the wheel lock for 22 ms (BENCHMARKS.md).
     for (scenario, variant) in [
         ("dws", VariantCode::Gt),
         ("dws", VariantCode::Oracle),
+        ("dws", VariantCode::RlsCd),
+        ("dws", VariantCode::Fuse),
         ("dsd", VariantCode::Gt),
         ("dsd", VariantCode::Oracle),
         ("dsd", VariantCode::RlsCd),

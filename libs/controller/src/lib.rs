@@ -137,6 +137,12 @@ pub struct AntiLock {
     /// When the wheel has recovered, the PI resumes from this share of the friction torque the
     /// runway bears at that moment.
     pub resume_share: f64,
+    /// The wheel has recovered once its slip is back at the set point and at most this. A
+    /// release means the runway lost grip, and a slipperier runway peaks at a lower slip than
+    /// the set point found on the grippier one: resuming below that peak lets the slip climb
+    /// through it, where the estimator sees the new curve turn, instead of restarting the PI
+    /// on the new curve's falling side (docs/controller.md#anti-lock-guard).
+    pub resume_slip_max: f64,
 }
 
 impl AntiLock {
@@ -145,6 +151,7 @@ impl AntiLock {
         slip_rate_per_s: 12.0,
         slip_limit: 0.8,
         resume_share: 0.9,
+        resume_slip_max: 0.08,
     };
 }
 
@@ -298,6 +305,12 @@ impl ControllerConfig {
                 (0.0..=1.0).contains(&guard.resume_share),
                 "in [0, 1]",
             ));
+            checks.push((
+                "anti-lock resume_slip_max",
+                guard.resume_slip_max,
+                guard.resume_slip_max > 0.0 && guard.resume_slip_max < 1.0,
+                "in (0, 1)",
+            ));
         }
         checks.extend([
             (
@@ -427,9 +440,10 @@ impl SlipController {
         });
         if let Some(release) = &mut self.release {
             release.ticks += 1;
-            // Recovered: the wheel has spun back up to the set point. The PI takes over from
-            // the torque the runway bears there, which is what holds the slip.
-            if slip <= set_point {
+            // Recovered: the wheel has spun back up to the set point, and below the peak of
+            // a slipperier runway. The PI takes over from the torque the runway bears there,
+            // which is what holds the slip.
+            if slip <= set_point.min(guard.resume_slip_max) {
                 let ticks = release.ticks;
                 self.release = None;
                 let resume_nm = guard.resume_share * friction_nm;
@@ -668,6 +682,28 @@ mod tests {
     }
 
     #[test]
+    fn after_a_release_tracking_resumes_below_a_slipperier_runways_peak() {
+        let mut c = SlipController::new(ControllerConfig::closed_loop(0.3, 3764.0)).unwrap();
+        let mut step = |k: u64, slip: f64| c.step(&measurement(k, slip), Some(&estimate(k, 0.17)));
+        for k in 0..100 {
+            step(k, 0.17);
+        }
+        // The slip leaps past the set point: a lock starting.
+        let out = step(100, 0.5);
+        assert!(matches!(out.event, Some(ControllerEvent::Released { .. })));
+        assert_eq!(
+            (out.command.releasing, out.command.torque_nm < 3764.0),
+            (1, true)
+        );
+        // Back below the set point of 0.17, but not yet below 0.08: the brake stays off.
+        let out = step(101, 0.12);
+        assert_eq!((out.command.releasing, out.event), (1, None));
+        let out = step(102, 0.07);
+        assert_eq!(out.command.releasing, 0);
+        assert_eq!(out.event, Some(ControllerEvent::Resumed { ticks: 2 }));
+    }
+
+    #[test]
     fn bad_settings_are_refused() {
         let mut cfg = ControllerConfig::closed_loop(0.3, 3764.0);
         cfg.fallback_slip = 1.5;
@@ -675,6 +711,18 @@ mod tests {
             SlipController::new(cfg),
             Err(ControllerError::OutOfRange {
                 field: "fallback_slip",
+                ..
+            })
+        ));
+        let mut cfg = ControllerConfig::closed_loop(0.3, 3764.0);
+        cfg.anti_lock = Some(AntiLock {
+            resume_slip_max: 0.0,
+            ..AntiLock::DEFAULT
+        });
+        assert!(matches!(
+            SlipController::new(cfg),
+            Err(ControllerError::OutOfRange {
+                field: "anti-lock resume_slip_max",
                 ..
             })
         ));
