@@ -80,9 +80,9 @@ pub struct LearnedConfig {
 impl LearnedConfig {
     /// `mlp-s`'s σ: its 2σ band holds λ* on 94.5 % of the generalisation sweep's ticks.
     pub const MLP_S_SIGMA: f64 = 0.17;
-    /// `mlp-cl`'s σ: 96 % of the sweep's ticks.
+    /// `mlp-cl`'s σ: 97 % of the sweep's ticks.
     pub const MLP_CL_SIGMA: f64 = 0.11;
-    /// `mlp-r`'s σ: `mlp-cl`'s, which holds λ* on 95 % of the sweep's ticks for `mlp-r` too.
+    /// `mlp-r`'s σ: `mlp-cl`'s, which holds λ* on 94 % of the sweep's ticks for `mlp-r` too.
     pub const MLP_R_SIGMA: f64 = Self::MLP_CL_SIGMA;
 }
 
