@@ -44,17 +44,17 @@ pub struct TrainArgs {
     /// Shuffle the pairs inside the training windows: `all` (the authors' `--shuffleWindow`;
     /// the default when the flag has no value), `copy` (every window once in the live order
     /// and once shuffled) or `half` (every other window shuffled).
-    #[arg(long, value_name = "HOW", num_args = 0..=1, default_missing_value = "all")]
+    #[arg(long, value_enum, value_name = "HOW", num_args = 0..=1, default_missing_value = "all")]
     shuffle_window: Option<WindowShuffle>,
     /// How the diagonal's curves are split: `blocks` (the default: a validation and a test
     /// curve drawn from each block, both end curves trained) or `spaced` (the authors' dataset:
     /// every third curve from the first held out, so the snow-like end curve is a test curve).
-    #[arg(long, value_name = "RULE", conflicts_with = "closed_loop")]
+    #[arg(long, value_enum, value_name = "RULE", conflicts_with = "closed_loop")]
     split: Option<SplitRule>,
     /// Which epoch's weights to keep: `best` (the default: the lowest validation RMSE) or
     /// `last` (the authors' code keeps a fixed checkpoint, epoch 90 counted from 0: `--epochs
     /// 91 --keep last`).
-    #[arg(long, value_name = "EPOCH", conflicts_with = "closed_loop")]
+    #[arg(long, value_enum, value_name = "EPOCH", conflicts_with = "closed_loop")]
     keep: Option<Keep>,
     /// With --closed-loop: new runways per round.
     #[arg(long, default_value_t = 200, requires = "closed_loop")]

@@ -124,6 +124,27 @@ fn trace_writes_one_row_per_tick() {
 
 #[cfg(feature = "train")]
 #[test]
+fn train_refuses_an_unknown_recipe_choice_and_names_the_valid_ones() {
+    for (flag, bad, valid) in [
+        (
+            "--shuffle-window",
+            "sorted",
+            "[possible values: off, all, copy, half]",
+        ),
+        ("--split", "random", "[possible values: blocks, spaced]"),
+        ("--keep", "final", "[possible values: best, last]"),
+    ] {
+        let out = slipstream(&["train", flag, bad]);
+        let err = stderr(&out);
+        assert!(
+            !out.status.success() && err.contains(&format!("'{bad}'")) && err.contains(valid),
+            "{flag} {bad}: {err}"
+        );
+    }
+}
+
+#[cfg(feature = "train")]
+#[test]
 fn train_writes_models_and_card_that_sim_can_use() {
     let dir = std::env::temp_dir().join(format!("slipstream-train-{}", std::process::id()));
     let started = std::time::Instant::now();

@@ -40,6 +40,7 @@ pub struct DatasetConfig {
 
 /// How the diagonal's curves are split (docs/learning.md#split).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "kebab-case")]
 pub enum SplitRule {
     /// One validation and one test curve drawn at random from each block of the diagonal; the
@@ -58,23 +59,9 @@ impl SplitRule {
     }
 }
 
-impl std::str::FromStr for SplitRule {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        match s {
-            "blocks" => Ok(Self::Blocks),
-            "spaced" => Ok(Self::Spaced),
-            other => Err(format!(
-                "unknown split `{other}`: use blocks (a validation and a test curve drawn from \
-                 each block of the diagonal, the ends trained) or spaced (held-out curves evenly \
-                 spaced from the first, as the authors' dataset)"
-            )),
-        }
-    }
-}
-
 /// How the pairs inside the training windows are ordered (docs/learning.md#training-recipe).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "kebab-case")]
 pub enum WindowShuffle {
     /// The live order, newest pair first (the paper's).
@@ -104,23 +91,6 @@ impl WindowShuffle {
                 windows.append(shuffled);
             }
             Self::Half => windows.shuffle_pairs_of(rng, |k| k % 2 == 1),
-        }
-    }
-}
-
-impl std::str::FromStr for WindowShuffle {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        match s {
-            "off" => Ok(Self::Off),
-            "all" => Ok(Self::All),
-            "copy" => Ok(Self::Copy),
-            "half" => Ok(Self::Half),
-            other => Err(format!(
-                "unknown window shuffle `{other}`: use off, all (every window shuffled), copy \
-                 (every window once in order and once shuffled) or half (every other window \
-                 shuffled)"
-            )),
         }
     }
 }
@@ -510,9 +480,6 @@ mod tests {
             "{moved} of {} odd windows reordered",
             n - kept
         );
-        assert_eq!("copy".parse::<WindowShuffle>(), Ok(WindowShuffle::Copy));
-        let err = "sorted".parse::<WindowShuffle>().unwrap_err();
-        assert!(err.contains("`sorted`") && err.contains("copy"), "{err}");
     }
 
     #[test]
@@ -606,10 +573,5 @@ mod tests {
         };
         assert_eq!(first(&d.train, 34), first(&b.train, 34));
         assert_eq!(d.dry, b.dry);
-        assert_eq!("spaced".parse::<SplitRule>(), Ok(SplitRule::Spaced));
-        assert!("random"
-            .parse::<SplitRule>()
-            .unwrap_err()
-            .contains("`random`"));
     }
 }

@@ -32,6 +32,7 @@ pub struct TrainConfig {
 
 /// Which epoch's weights a training keeps.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "kebab-case")]
 pub enum Keep {
     /// The epoch with the lowest validation RMSE.
@@ -45,19 +46,6 @@ pub enum Keep {
 impl Keep {
     pub fn is_best(&self) -> bool {
         *self == Self::Best
-    }
-}
-
-impl std::str::FromStr for Keep {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        match s {
-            "best" => Ok(Self::Best),
-            "last" => Ok(Self::Last),
-            other => Err(format!(
-                "unknown epoch to keep `{other}`: use best (the lowest validation RMSE) or last"
-            )),
-        }
     }
 }
 
@@ -538,8 +526,6 @@ mod tests {
             best.safetensors == trained.safetensors,
             epochs[1].validation_rmse < epochs[0].validation_rmse
         );
-        assert_eq!("last".parse::<Keep>(), Ok(Keep::Last));
-        assert!("final".parse::<Keep>().unwrap_err().contains("`final`"));
     }
 
     #[test]
