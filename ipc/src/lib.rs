@@ -151,12 +151,12 @@ impl Stack {
     /// observer and the recorder read.
     pub fn subscribe_all(&self) -> Result<AllChannels> {
         Ok((
-            self.queue::<Measurement>(OBSERVER_BUFFER)?,
-            self.queue::<Truth>(OBSERVER_BUFFER)?,
-            self.queue::<Estimate>(OBSERVER_BUFFER)?,
-            self.queue::<Command>(OBSERVER_BUFFER)?,
-            self.queue::<Timing>(OBSERVER_BUFFER)?,
-            self.queue::<Log>(OBSERVER_BUFFER)?,
+            self.observer_subscriber()?,
+            self.observer_subscriber()?,
+            self.observer_subscriber()?,
+            self.observer_subscriber()?,
+            self.observer_subscriber()?,
+            self.observer_subscriber()?,
         ))
     }
 

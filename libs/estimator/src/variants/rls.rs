@@ -233,14 +233,6 @@ impl Rls {
         }
     }
 
-    /// How far the measured noise is above the reference: 1 at or below it (or without the
-    /// adaptation).
-    fn measured_noise_factor(&self) -> f64 {
-        self.config
-            .noise_adaptation
-            .map_or(1.0, |n| (self.noise_level / n.reference).max(1.0))
-    }
-
     /// σ of the peak λ* of the fitted curve: λ* solves f'(λ; θ) = 0, so dλ*/dθ = −∂f'/∂θ / f''
     /// and σ² = s² gᵀ P g with g that gradient, P the RLS covariance and s² the residual
     /// variance. NaN where the peak is not an interior maximum (f'' ≥ 0: at an end of the range).
@@ -287,7 +279,7 @@ impl Rls {
             let clipped = innovation.abs().min(3.0 * self.noise_level);
             self.noise_level += noise.rate * (clipped - self.noise_level);
         }
-        let noise = self.measured_noise_factor();
+        let noise = self.noise_factor();
         if let Some(change) = self.config.change_detection {
             self.surprised = if innovation.abs() > change.innovation * noise {
                 self.surprised + 1
@@ -344,8 +336,12 @@ impl OptimalSlipEstimator for Rls {
         }
     }
 
+    /// How far the measured noise is above the reference: 1 at or below it (or without the
+    /// adaptation).
     fn noise_factor(&self) -> f64 {
-        self.measured_noise_factor()
+        self.config
+            .noise_adaptation
+            .map_or(1.0, |n| (self.noise_level / n.reference).max(1.0))
     }
 
     fn reset(&mut self) {
