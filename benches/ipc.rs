@@ -6,7 +6,7 @@
 //! (pub-sub alone), blocking on an event after each send (event wake-up), and spinning 20 µs on
 //! the event before blocking.
 //!
-//! The ring: an 88-byte token (the size of the stack's estimate and command) passed round three
+//! The ring: an 88-byte token (the size of the stack's command; its estimate is 96) passed round three
 //! processes, A → B → C → A, each waiting as the stack's lockstep processes do (spin 100 µs on
 //! the event, yielding the core between looks, then block): the physical floor of a lockstep tick, three hops on the same host,
 //! against which the stack's tick is reported as a ratio.
@@ -23,7 +23,7 @@ enum Wait {
     SpinThenBlock,
 }
 
-/// Words of the ring's token: 88 bytes, as the stack's `Estimate` and `Command`.
+/// Words of the ring's token: 88 bytes, as the stack's `Command` (its `Estimate` is 96).
 const TOKEN_WORDS: usize = 11;
 
 struct End<const N: usize = 2> {

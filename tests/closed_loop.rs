@@ -301,3 +301,39 @@ fn fuse_follows_a_sure_fit_and_holds_up_under_heavy_noise() {
     let fused = distance("sds", VariantCode::Fuse, 20.0, 2);
     assert!(fused < 1.06 * gt, "sds ×20: fuse {fused} m, gt {gt} m");
 }
+
+/// `fuse` answers its best guess of λ* and asks the controller to hold that guess plus its
+/// probe (docs/estimators.md#answer-and-target): the controller holds exactly what it is asked,
+/// and on `wsw`, where the fit loses its peak at each change, the answer is much closer to λ*
+/// than the slip asked for.
+#[test]
+fn fuse_answers_its_guess_and_the_controller_holds_its_target() {
+    let (summary, records) = trace(&config("wsw", VariantCode::Fuse));
+    let mut held = 0;
+    let (mut answer, mut target) = (0.0, 0.0);
+    for r in &records {
+        if r.command.fallback == 0 {
+            assert_eq!(r.command.set_point, r.estimate.target_slip, "{r:?}");
+            held += 1;
+        }
+        let offered = r.estimate.optimal_slip_or(r.command.set_point);
+        answer += (offered - r.truth.optimal_slip).powi(2);
+        target += (r.command.set_point - r.truth.optimal_slip).powi(2);
+    }
+    assert!(held > records.len() * 9 / 10, "{held} of {}", records.len());
+    let n = records.len() as f64;
+    let (answer, target) = ((answer / n).sqrt(), (target / n).sqrt());
+    assert!((summary.rmse - answer).abs() < 1e-12, "{summary:?}");
+    assert!(
+        answer < 0.6 * target,
+        "answer RMSE {answer}, target {target}"
+    );
+    // The probe makes the two differ wherever the fusion has a σ.
+    assert!(
+        records
+            .iter()
+            .filter(|r| r.estimate.target_slip != r.estimate.optimal_slip)
+            .count()
+            > records.len() / 2
+    );
+}

@@ -175,10 +175,11 @@ fn verify_catches_a_recording_that_another_estimator_made() {
 }
 
 /// Every field a replay must reproduce, floats as bits.
-fn bits(e: &Estimate) -> [u64; 7] {
+fn bits(e: &Estimate) -> [u64; 8] {
     [
         e.optimal_slip.to_bits(),
         e.raw_optimal_slip.to_bits(),
+        e.target_slip.to_bits(),
         e.sigma.to_bits(),
         e.slip.to_bits(),
         e.friction.to_bits(),

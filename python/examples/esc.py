@@ -89,7 +89,9 @@ class Esc(Estimator):
         else:
             self.echo.previous = None
         self.centre = min(max(self.centre, self.bounds[0]), self.bounds[1])
-        return self.centre + self.amplitude * math.sin(self.phase(measurement.tick)), self.sigma
+        # The answer is the centre; the dithered set point is the slip the controller holds.
+        target = self.centre + self.amplitude * math.sin(self.phase(measurement.tick))
+        return self.centre, self.sigma, target
 
 
 if __name__ == "__main__":

@@ -79,6 +79,7 @@ class Estimate(ctypes.LittleEndianStructure):
         ("friction", ctypes.c_double),
         ("optimal_slip", ctypes.c_double),
         ("raw_optimal_slip", ctypes.c_double),
+        ("target_slip", ctypes.c_double),
         ("sigma", ctypes.c_double),
         ("compute_ns", ctypes.c_uint64),
         ("run_delay_ns", ctypes.c_uint64),
@@ -89,7 +90,7 @@ class Estimate(ctypes.LittleEndianStructure):
     ]
     TOPIC = "/estimator/estimate"
     SCHEMA_NAME = "slipstream/msg/Estimate"
-    SIZE = 88
+    SIZE = 96
 
     @staticmethod
     def type_name() -> str:

@@ -191,8 +191,10 @@ class Estimator:
     Subclass it and implement `estimate`. It gets each measurement (a `samples.Measurement`:
     tick, t_ns, speed_mps, wheel_speed_radps, torque_nm) in order, and returns one of:
 
-    - λ̂* as a float, or a (λ̂*, σ) pair;
-    - a `samples.Estimate` with the fields it wants to fill (tick, t_ns and variant are set);
+    - λ̂* as a float, a (λ̂*, σ) pair, or (λ̂*, σ, target): the slip the controller is to hold
+      where it is not λ̂* (an estimator that excites the curve to learn it, as `esc`'s dither);
+    - a `samples.Estimate` with the fields it wants to fill (tick, t_ns and variant are set;
+      `target_slip`, the slip the controller is to hold, is λ̂* itself where left at 0);
     - None: no estimate this tick (the controller holds its cautious fallback set point).
 
     `self.run` says which run it is in: the vehicle, the labelled variant's configuration.
@@ -215,7 +217,13 @@ def to_estimate(answer, measurement: samples.Measurement, variant_code: int) -> 
         if answer is None:
             estimate.optimal_slip = math.nan
         elif isinstance(answer, tuple):
-            estimate.optimal_slip, estimate.sigma = (float(x) for x in answer)
+            if len(answer) not in (2, 3):
+                raise ValueError(
+                    f"an estimate is λ̂*, (λ̂*, σ) or (λ̂*, σ, target slip); got {len(answer)} values"
+                )
+            estimate.optimal_slip, estimate.sigma = float(answer[0]), float(answer[1])
+            if len(answer) == 3:
+                estimate.target_slip = float(answer[2])
         else:
             estimate.optimal_slip = float(answer)
         estimate.valid = int(math.isfinite(estimate.optimal_slip))
@@ -227,6 +235,15 @@ def to_estimate(answer, measurement: samples.Measurement, variant_code: int) -> 
         MIN_PLAUSIBLE_OPTIMAL_SLIP <= estimate.optimal_slip <= MAX_PLAUSIBLE_OPTIMAL_SLIP
     ):
         estimate.optimal_slip = bounded(estimate.optimal_slip)
+        estimate.implausible = 1
+    # The slip the controller holds: λ̂* itself unless the estimator asked for another
+    # (`target_slip` left at 0), bounded the same way.
+    if not (math.isfinite(estimate.target_slip) and estimate.target_slip > 0.0):
+        estimate.target_slip = estimate.optimal_slip
+    elif estimate.valid and not (
+        MIN_PLAUSIBLE_OPTIMAL_SLIP <= estimate.target_slip <= MAX_PLAUSIBLE_OPTIMAL_SLIP
+    ):
+        estimate.target_slip = bounded(estimate.target_slip)
         estimate.implausible = 1
     return estimate
 

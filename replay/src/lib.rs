@@ -152,6 +152,7 @@ fn first_difference(
             recorded.raw_optimal_slip,
             replayed.raw_optimal_slip,
         ),
+        ("target_slip", recorded.target_slip, replayed.target_slip),
         ("sigma", recorded.sigma, replayed.sigma),
     ];
     let integers = [

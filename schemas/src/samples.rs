@@ -54,10 +54,14 @@ sample! {
         pub slip: f64 as "float64",
         /// Friction μ̂ reconstructed by the inverse model.
         pub friction: f64 as "float64",
-        /// Optimal slip λ̂* offered to the controller as set point.
+        /// Optimal slip λ̂*: the estimator's answer, what its RMSE is computed over.
         pub optimal_slip: f64 as "float64",
         /// λ̂* before the output filter.
         pub raw_optimal_slip: f64 as "float64",
+        /// Slip the estimator asks the controller to hold: `optimal_slip` itself for every
+        /// variant but those that excite the curve to learn it (`fuse` adds its probe to its
+        /// answer; docs/estimators.md#answer-and-target), after the same bounds and filter.
+        pub target_slip: f64 as "float64",
         /// Uncertainty of λ̂*; NaN for variants without one.
         pub sigma: f64 as "float64",
         /// Time the estimator spent on this tick.
@@ -67,13 +71,14 @@ sample! {
         pub run_delay_ns: u64 as "uint64",
         /// [`VariantCode`](crate::VariantCode) of the estimator.
         pub variant: u32 as "uint32",
-        /// 1 when `optimal_slip` may be used as set point, else 0.
+        /// 1 when the estimate offers an answer (`optimal_slip`, and `target_slip` as the set
+        /// point), else 0.
         pub valid: u32 as "uint32",
         /// 1 when the estimator asks the controller to release the brake now (the `oracle`
         /// reference, at the instant the runway loses grip), else 0.
         pub release: u32 as "uint32",
-        /// 1 when the variant's λ̂* was past the plausible range, no runway's, and bounded to
-        /// its end (docs/estimators.md#physical-sanity), else 0.
+        /// 1 when the variant's λ̂*, or the slip it asked to hold, was past the plausible range,
+        /// no runway's, and bounded to its end (docs/estimators.md#physical-sanity), else 0.
         pub implausible: u32 as "uint32",
     }
 }
@@ -156,8 +161,8 @@ sample! {
 }
 
 impl Estimate {
-    /// λ̂* where the estimate offers one (valid and finite), else `fallback`: the set point a
-    /// controller runs on. What the RMSE of a run is computed over.
+    /// λ̂* where the estimate offers one (valid and finite), else `fallback` (what the
+    /// controller then runs on). What the RMSE of a run is computed over.
     #[inline]
     pub fn optimal_slip_or(&self, fallback: f64) -> f64 {
         if self.valid != 0 && self.optimal_slip.is_finite() {
@@ -165,6 +170,14 @@ impl Estimate {
         } else {
             fallback
         }
+    }
+
+    /// The slip the estimate asks the controller to hold, where it offers one (valid, finite
+    /// and inside (0, 1)).
+    #[inline]
+    pub fn target(&self) -> Option<f64> {
+        (self.valid != 0 && self.target_slip > 0.0 && self.target_slip < 1.0)
+            .then_some(self.target_slip)
     }
 }
 
@@ -275,7 +288,7 @@ mod tests {
     fn sizes_are_as_designed() {
         assert_eq!(std::mem::size_of::<Measurement>(), 40);
         assert_eq!(std::mem::size_of::<Truth>(), 88);
-        assert_eq!(std::mem::size_of::<Estimate>(), 88);
+        assert_eq!(std::mem::size_of::<Estimate>(), 96);
         assert_eq!(std::mem::size_of::<Command>(), 88);
         assert_eq!(std::mem::size_of::<Timing>(), 72);
         assert_eq!(std::mem::size_of::<Log>(), 264);

@@ -15,7 +15,7 @@ pub trait TickSink: Send {
 
 /// Header of the per-tick CSV trace.
 const TRACE_HEADER: &str = "t_s,position_m,speed_mps,slip,friction,optimal_slip,surface,\
-slip_hat,friction_hat,optimal_slip_hat,raw_optimal_slip_hat,sigma,torque_nm,set_point,fallback";
+slip_hat,friction_hat,optimal_slip_hat,raw_optimal_slip_hat,target_slip_hat,sigma,torque_nm,set_point,fallback";
 
 /// One tick as a CSV row of [`TRACE_HEADER`]; floats print as their shortest exact form, so two
 /// traces are equal as text exactly when the runs are equal bit for bit.
@@ -23,7 +23,7 @@ fn write_trace_row(out: &mut impl std::io::Write, r: &TickRecord) -> std::io::Re
     let (t, e, c) = (&r.truth, &r.estimate, &r.command);
     writeln!(
         out,
-        "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+        "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
         t.t_ns as f64 * 1e-9,
         t.position_m,
         t.speed_mps,
@@ -35,6 +35,7 @@ fn write_trace_row(out: &mut impl std::io::Write, r: &TickRecord) -> std::io::Re
         e.friction,
         e.optimal_slip,
         e.raw_optimal_slip,
+        e.target_slip,
         e.sigma,
         c.torque_nm,
         c.set_point,

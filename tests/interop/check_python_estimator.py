@@ -135,7 +135,8 @@ if a is not None:
 # 3a. esc, a dithered set point: the same arithmetic in plain floats, so bit for bit.
 ours, theirs, a, b = side_by_side("esc")
 if a is not None:
-    differ = [x.tick for x, y in zip(a, b) if (x.optimal_slip, x.sigma) != (y.optimal_slip, y.sigma)]
+    differ = [x.tick for x, y in zip(a, b)
+              if (x.optimal_slip, x.sigma, x.target_slip) != (y.optimal_slip, y.sigma, y.target_slip)]
     check("Python esc equals ours on every estimate of dws", len(a) == len(b) > 1000 and not differ,
           (len(a), len(b), differ[:5]))
     same_braking("Python esc brakes as ours", json.loads(theirs.stdout), json.loads(ours.stdout))

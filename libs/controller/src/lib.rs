@@ -401,15 +401,12 @@ impl SlipController {
         };
         let age_ticks = measurement.tick.saturating_sub(e.tick);
         if age_ticks > self.config.max_estimate_age_ticks {
-            (fallback, e.tick, Some(FallbackReason::Stale { age_ticks }))
-        } else if e.valid == 0 || !(e.optimal_slip > 0.0 && e.optimal_slip < 1.0) {
-            (fallback, e.tick, Some(FallbackReason::Invalid))
-        } else {
-            (
-                self.config.caution.set_point(e.optimal_slip, e.sigma),
-                e.tick,
-                None,
-            )
+            return (fallback, e.tick, Some(FallbackReason::Stale { age_ticks }));
+        }
+        // The slip the estimator asks for: its λ̂* but for a variant that excites the curve.
+        match e.target() {
+            Some(target) => (self.config.caution.set_point(target, e.sigma), e.tick, None),
+            None => (fallback, e.tick, Some(FallbackReason::Invalid)),
         }
     }
 
@@ -602,9 +599,29 @@ mod tests {
         Estimate {
             tick,
             optimal_slip,
+            target_slip: optimal_slip,
             valid: 1,
             ..Estimate::default()
         }
+    }
+
+    #[test]
+    fn the_controller_holds_the_slip_the_estimate_asks_for() {
+        let mut c = SlipController::new(ControllerConfig::closed_loop(0.3, 3764.0)).unwrap();
+        let asked = Estimate {
+            target_slip: 0.2,
+            ..estimate(0, 0.1)
+        };
+        let out = c.step(&measurement(0, 0.05), Some(&asked));
+        assert_eq!((out.command.set_point, out.command.fallback), (0.2, 0));
+        // A target outside (0, 1) is no set point, whatever the answer.
+        let unusable = Estimate {
+            target_slip: f64::NAN,
+            ..estimate(1, 0.1)
+        };
+        let out = c.step(&measurement(1, 0.05), Some(&unusable));
+        assert_eq!(out.command.fallback, 1);
+        assert_eq!(out.command.set_point, c.config().fallback_slip);
     }
 
     #[test]

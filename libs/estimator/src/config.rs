@@ -165,6 +165,12 @@ impl EstimatorConfig {
                     "the network's σ {s} must be finite and positive"
                 )));
             }
+            let scale = self.fuse.sigma_scale;
+            if !(scale.is_finite() && scale > 0.0) {
+                return Err(BuildError::Fuse(format!(
+                    "the scale {scale} of the reported σ must be finite and positive"
+                )));
+            }
         }
         Ok(())
     }
@@ -210,5 +216,24 @@ impl EstimatorConfig {
             core,
             self.output_filter(),
         ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bad_fusion_settings_are_refused_by_name() {
+        let good = EstimatorConfig::for_variant(VariantCode::Fuse);
+        assert!(good.validate().is_ok());
+        let mut bad = good.clone();
+        bad.fuse.sigma_scale = 0.0;
+        let error = bad.validate().unwrap_err().to_string();
+        assert!(error.contains("scale 0 of the reported σ"), "{error}");
+        let mut bad = good;
+        bad.fuse.second_sigma = Some(f64::NAN);
+        let error = bad.validate().unwrap_err().to_string();
+        assert!(error.contains("network's σ NaN"), "{error}");
     }
 }

@@ -11,7 +11,37 @@ use slipstream_vehicle::Vehicle;
 pub struct Estimator {
     inverse: InverseModel,
     core: Box<dyn OptimalSlipEstimator>,
-    output_filter: Option<OutputFilter>,
+    filters: Filters,
+}
+
+/// The output filters of one estimator: one for λ̂*, one for the slip it asks the controller to
+/// hold where that is not λ̂* ([`OptimalSlipEstimator::target`]), both alike.
+#[derive(Debug, Clone)]
+struct Filters {
+    answer: Option<OutputFilter>,
+    target: Option<OutputFilter>,
+}
+
+impl Filters {
+    fn new(filter: Option<OutputFilter>) -> Self {
+        Self {
+            answer: filter,
+            target: filter,
+        }
+    }
+
+    /// After the tick's estimate: both follow the variant's noise.
+    fn follow_noise(&mut self, factor: f64) {
+        for filter in [&mut self.answer, &mut self.target].into_iter().flatten() {
+            filter.follow_noise(factor);
+        }
+    }
+
+    fn reset(&mut self) {
+        for filter in [&mut self.answer, &mut self.target].into_iter().flatten() {
+            filter.reset();
+        }
+    }
 }
 
 impl std::fmt::Debug for Estimator {
@@ -32,7 +62,7 @@ impl Estimator {
         Self {
             inverse: InverseModel::new(vehicle, inverse),
             core,
-            output_filter,
+            filters: Filters::new(output_filter),
         }
     }
 
@@ -59,14 +89,12 @@ impl Estimator {
         let raw = self
             .core
             .estimate(&input(measurement, &pair, true_optimal_slip));
-        if let Some(filter) = &mut self.output_filter {
-            filter.follow_noise(self.core.noise_factor());
-        }
+        self.filters.follow_noise(self.core.noise_factor());
         let mut estimate = output(
             measurement,
             &pair,
-            raw,
-            &mut self.output_filter,
+            (raw, self.core.target()),
+            &mut self.filters,
             self.core.variant(),
         );
         estimate.release = u32::from(self.core.release_requested());
@@ -81,9 +109,7 @@ impl Estimator {
     pub fn reset(&mut self) {
         self.inverse.reset();
         self.core.reset();
-        if let Some(filter) = &mut self.output_filter {
-            filter.reset();
-        }
+        self.filters.reset();
     }
 }
 
@@ -121,29 +147,50 @@ pub fn plausible(optimal_slip: f64) -> bool {
     (MIN_PLAUSIBLE_OPTIMAL_SLIP..=MAX_PLAUSIBLE_OPTIMAL_SLIP).contains(&optimal_slip)
 }
 
-/// The estimate sample of tick k from a variant's raw answer, through the output filter.
+/// A variant's value bounded to the plausible range (unless it is a reference's) and through
+/// its output filter, and whether it was bounded. An invalid answer leaves the filter as it was.
+#[inline]
+fn bounded_and_filtered(
+    value: f64,
+    valid: bool,
+    reference: bool,
+    filter: &mut Option<OutputFilter>,
+) -> (f64, bool) {
+    let implausible = !reference && valid && value.is_finite() && !plausible(value);
+    let value = if implausible {
+        value.clamp(MIN_PLAUSIBLE_OPTIMAL_SLIP, MAX_PLAUSIBLE_OPTIMAL_SLIP)
+    } else {
+        value
+    };
+    let out = match (filter, valid) {
+        (Some(filter), true) => filter.update(value),
+        (Some(filter), false) => filter.value().unwrap_or(f64::NAN),
+        (None, _) => value,
+    };
+    (out, implausible)
+}
+
+/// The estimate sample of tick k from a variant's raw answer and target, through the output
+/// filters.
 #[inline]
 fn output(
     measurement: &Measurement,
     pair: &SlipFriction,
-    mut raw: RawEstimate,
-    filter: &mut Option<OutputFilter>,
+    (raw, target): (RawEstimate, Option<f64>),
+    filters: &mut Filters,
     variant: VariantCode,
 ) -> Estimate {
     let reference = matches!(variant, VariantCode::Gt | VariantCode::Oracle);
-    let implausible =
-        !reference && raw.valid && raw.optimal_slip.is_finite() && !plausible(raw.optimal_slip);
-    // What the variant said, bounded or not.
-    let unbounded = raw.optimal_slip;
-    if implausible {
-        raw.optimal_slip = raw
-            .optimal_slip
-            .clamp(MIN_PLAUSIBLE_OPTIMAL_SLIP, MAX_PLAUSIBLE_OPTIMAL_SLIP);
-    }
-    let optimal_slip = match (filter, raw.valid) {
-        (Some(filter), true) => filter.update(raw.optimal_slip),
-        (Some(filter), false) => filter.value().unwrap_or(f64::NAN),
-        (None, _) => raw.optimal_slip,
+    let (optimal_slip, implausible) =
+        bounded_and_filtered(raw.optimal_slip, raw.valid, reference, &mut filters.answer);
+    let (target_slip, target_implausible) = match target {
+        Some(target) => {
+            let valid = raw.valid && target.is_finite();
+            let (slip, bounded) =
+                bounded_and_filtered(target, valid, reference, &mut filters.target);
+            (if valid { slip } else { f64::NAN }, bounded)
+        }
+        None => (optimal_slip, false),
     };
     Estimate {
         tick: measurement.tick,
@@ -151,14 +198,16 @@ fn output(
         slip: pair.slip,
         friction: pair.friction,
         optimal_slip,
-        raw_optimal_slip: unbounded,
+        // What the variant said, bounded or not.
+        raw_optimal_slip: raw.optimal_slip,
         sigma: raw.sigma,
         compute_ns: 0,
         run_delay_ns: 0,
         variant: variant.code(),
         valid: u32::from(raw.valid && optimal_slip.is_finite()),
         release: 0,
-        implausible: u32::from(implausible),
+        implausible: u32::from(implausible || target_implausible),
+        target_slip,
     }
 }
 
@@ -177,7 +226,7 @@ struct Member {
     /// Index of its inverse model in [`Bank::inverse`].
     inverse: usize,
     source: Source,
-    filter: Option<OutputFilter>,
+    filters: Filters,
     raw: RawEstimate,
 }
 
@@ -223,7 +272,7 @@ impl Bank {
                 variant: config.variant,
                 inverse: index,
                 source,
-                filter: config.output_filter(),
+                filters: Filters::new(config.output_filter()),
                 raw: RawEstimate::INVALID,
             });
         }
@@ -289,14 +338,18 @@ impl Bank {
         for (member, out) in self.members.iter_mut().zip(out) {
             let pair = &self.inverse[member.inverse].2;
             // After this tick's estimate, as `Estimator::step` does.
-            if let (Source::Own(core), Some(filter)) = (&member.source, &mut member.filter) {
-                filter.follow_noise(core.noise_factor());
-            }
+            let target = match &member.source {
+                Source::Own(core) => {
+                    member.filters.follow_noise(core.noise_factor());
+                    core.target()
+                }
+                _ => None,
+            };
             *out = output(
                 measurement,
                 pair,
-                member.raw,
-                &mut member.filter,
+                (member.raw, target),
+                &mut member.filters,
                 member.variant,
             );
             if let Source::Own(core) = &member.source {
@@ -359,7 +412,13 @@ mod tests {
             sigma: 0.02,
             valid: true,
         };
-        output(&Measurement::default(), &pair, raw, &mut None, variant)
+        output(
+            &Measurement::default(),
+            &pair,
+            (raw, None),
+            &mut Filters::new(None),
+            variant,
+        )
     }
 
     #[test]
@@ -377,5 +436,52 @@ mod tests {
         let truth = answered(VariantCode::Gt, 0.004);
         assert_eq!((truth.optimal_slip, truth.implausible), (0.004, 0));
         assert!(plausible(0.035) && !plausible(0.02) && !plausible(0.7) && !plausible(f64::NAN));
+    }
+
+    fn with_target(target: f64, filters: &mut Filters) -> Estimate {
+        let pair = SlipFriction {
+            slip: 0.1,
+            friction: 0.5,
+            valid: true,
+        };
+        let raw = RawEstimate {
+            optimal_slip: 0.12,
+            sigma: 0.02,
+            valid: true,
+        };
+        output(
+            &Measurement::default(),
+            &pair,
+            (raw, Some(target)),
+            filters,
+            VariantCode::Fuse,
+        )
+    }
+
+    #[test]
+    fn a_target_is_bounded_and_filtered_apart_from_the_answer() {
+        // Without a target the slip asked of the controller is the answer.
+        assert_eq!(answered(VariantCode::RlsCd, 0.15).target_slip, 0.15);
+        let mut unfiltered = Filters::new(None);
+        let e = with_target(0.9, &mut unfiltered);
+        assert_eq!(
+            (e.optimal_slip, e.target_slip),
+            (0.12, MAX_PLAUSIBLE_OPTIMAL_SLIP)
+        );
+        assert_eq!((e.implausible, e.raw_optimal_slip), (1, 0.12));
+        assert!(with_target(f64::NAN, &mut unfiltered).target_slip.is_nan());
+        // Each through its own filter: the first sample sets each state, the next moves each
+        // by α of its own step.
+        let mut filters = Filters::new(Some(OutputFilter::new(0.15, 1.0, 0.001)));
+        let first = with_target(0.2, &mut filters);
+        assert_eq!((first.optimal_slip, first.target_slip), (0.12, 0.2));
+        let next = with_target(0.3, &mut filters);
+        assert_eq!(next.optimal_slip, 0.12);
+        let alpha = 1.0 - (-0.001f64 / 0.15).exp();
+        assert!(
+            (next.target_slip - (0.2 + alpha * 0.1)).abs() < 1e-15,
+            "{next:?}"
+        );
+        assert_eq!(next.implausible, 0);
     }
 }

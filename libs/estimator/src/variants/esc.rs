@@ -29,6 +29,9 @@ pub struct ExtremumSeeking {
     /// hp(μ̂)·e^(−iωt), as (in-phase, quadrature).
     slip_echo: (f64, f64),
     friction_echo: (f64, f64),
+    /// The dithered set point of the last tick, asked of the controller: the centre is the
+    /// answer, the dither is excitation (docs/estimators.md#answer-and-target).
+    target: f64,
 }
 
 /// Settings of `esc`.
@@ -129,6 +132,7 @@ impl ExtremumSeeking {
             high_passed: (0.0, 0.0),
             slip_echo: (0.0, 0.0),
             friction_echo: (0.0, 0.0),
+            target: f64::NAN,
         }
     }
 
@@ -211,11 +215,16 @@ impl OptimalSlipEstimator for ExtremumSeeking {
         self.centre = self
             .centre
             .clamp(self.config.min_slip, self.config.max_slip);
+        self.target = self.centre + self.dither(input.tick);
         RawEstimate {
-            optimal_slip: self.centre + self.dither(input.tick),
+            optimal_slip: self.centre,
             sigma: self.config.sigma,
             valid: true,
         }
+    }
+
+    fn target(&self) -> Option<f64> {
+        Some(self.target)
     }
 
     fn reset(&mut self) {
@@ -249,9 +258,13 @@ mod tests {
         });
         let mut set_point = from;
         for tick in 0..ticks {
-            set_point = esc
-                .estimate(&input(tick, set_point, friction.mu(set_point)))
-                .optimal_slip;
+            let answer = esc.estimate(&input(tick, set_point, friction.mu(set_point)));
+            // The answer is the centre; the slip asked of the controller carries the dither.
+            assert_eq!(answer.optimal_slip, esc.centre());
+            set_point = esc.target().unwrap();
+            assert!(
+                (set_point - answer.optimal_slip).abs() <= EscConfig::DEFAULT.amplitude + 1e-12
+            );
         }
         esc
     }
@@ -299,8 +312,8 @@ mod tests {
         let run = |esc: &mut ExtremumSeeking| {
             (0..300)
                 .map(|t| {
-                    esc.estimate(&input(t, 0.05 + 1e-4 * t as f64, 0.5))
-                        .optimal_slip
+                    let answer = esc.estimate(&input(t, 0.05 + 1e-4 * t as f64, 0.5));
+                    (answer.optimal_slip, esc.target().unwrap())
                 })
                 .collect::<Vec<_>>()
         };

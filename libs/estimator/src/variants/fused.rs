@@ -13,11 +13,20 @@ use slipstream_schemas::VariantCode;
 ///
 /// A fit of pairs that all lie at one slip cannot see where the curve turns: after a change
 /// to a grippier runway both parts can agree on the old, low optimum and the set point never
-/// moves far enough to learn better. The fusion therefore adds a small [`Probe`] to its answer,
-/// a dither sized by its own σ, so that an unsure estimate keeps exciting the fit.
+/// moves far enough to learn better. The fusion therefore asks the controller to hold its
+/// fusion plus a small [`Probe`], a dither sized by its σ, so that an unsure estimate keeps
+/// exciting the fit ([`OptimalSlipEstimator::target`]).
+///
+/// What it answers as λ̂* is its best guess, not that target: the probe left out, and where
+/// the fit has no interior peak (`rls-cd`'s σ NaN: its curve still rising, or falling, at the
+/// end of the range) the network's answer alone, with the network's own σ. The mean with such
+/// a peak is what raises the set point far enough for the fit to see the curve turn, but it is
+/// no estimate of where the curve turns (docs/estimators.md#answer-and-target).
 pub struct Fused {
     parts: [Box<dyn OptimalSlipEstimator>; 2],
     config: FuseConfig,
+    /// The slip asked of the controller at the last estimate (NaN: none).
+    target: f64,
 }
 
 /// Settings of `fuse`.
@@ -26,6 +35,9 @@ pub struct FuseConfig {
     /// The σ given to the second part's answer in place of its own (`None`: its own).
     pub second_sigma: Option<f64>,
     pub probe: Probe,
+    /// Scale of the σ reported with the fusion's answer (the probe reads the σ unscaled),
+    /// chosen so that the 2σ band holds λ* on about 95 % of ticks (docs/estimators.md#answer-and-target).
+    pub sigma_scale: f64,
 }
 
 impl FuseConfig {
@@ -34,6 +46,7 @@ impl FuseConfig {
     pub const DEFAULT: Self = Self {
         second_sigma: Some(0.7),
         probe: Probe::DEFAULT,
+        sigma_scale: 0.5,
     };
 }
 
@@ -91,6 +104,7 @@ impl Fused {
         Self {
             parts: [first, second],
             config,
+            target: f64::NAN,
         }
     }
 }
@@ -132,6 +146,25 @@ pub fn fuse(a: RawEstimate, b: RawEstimate) -> RawEstimate {
     }
 }
 
+/// `fuse`'s λ̂*: the fusion (its σ scaled by `sigma_scale`), but the second part's own answer
+/// where the first has no interior peak to offer (σ not finite) and the second is usable (see
+/// [`Fused`]).
+fn answer(
+    first: RawEstimate,
+    second: RawEstimate,
+    fused: RawEstimate,
+    sigma_scale: f64,
+) -> RawEstimate {
+    if first.valid && !first.sigma.is_finite() && usable(&second) {
+        second
+    } else {
+        RawEstimate {
+            sigma: fused.sigma * sigma_scale,
+            ..fused
+        }
+    }
+}
+
 impl OptimalSlipEstimator for Fused {
     fn variant(&self) -> VariantCode {
         VariantCode::Fuse
@@ -139,15 +172,22 @@ impl OptimalSlipEstimator for Fused {
 
     fn estimate(&mut self, input: &EstimatorInput) -> RawEstimate {
         let [first, second] = &mut self.parts;
-        let (a, mut b) = (first.estimate(input), second.estimate(input));
+        let (a, own) = (first.estimate(input), second.estimate(input));
+        let mut b = own;
         if let Some(sigma) = self.config.second_sigma {
             b.sigma = sigma;
         }
-        let mut fused = fuse(a, b);
-        if fused.valid {
-            fused.optimal_slip += self.config.probe.offset(input.tick, fused.sigma);
-        }
-        fused
+        let fused = fuse(a, b);
+        self.target = if fused.valid {
+            fused.optimal_slip + self.config.probe.offset(input.tick, fused.sigma)
+        } else {
+            f64::NAN
+        };
+        answer(a, own, fused, self.config.sigma_scale)
+    }
+
+    fn target(&self) -> Option<f64> {
+        Some(self.target)
     }
 
     /// The noisier of its parts' (its `rls-cd` part measures it).
@@ -212,6 +252,72 @@ mod tests {
             ..p
         };
         assert!(bad.problem().unwrap().contains("period"));
+    }
+
+    /// A part that answers the same every tick.
+    struct Constant(RawEstimate);
+
+    impl OptimalSlipEstimator for Constant {
+        fn variant(&self) -> VariantCode {
+            VariantCode::Fixed
+        }
+        fn estimate(&mut self, _: &EstimatorInput) -> RawEstimate {
+            self.0
+        }
+        fn reset(&mut self) {}
+    }
+
+    fn fused(a: RawEstimate, b: RawEstimate, tick: u64) -> (RawEstimate, f64) {
+        let mut f = Fused::new(
+            Box::new(Constant(a)),
+            Box::new(Constant(b)),
+            FuseConfig::DEFAULT,
+        );
+        let input = EstimatorInput {
+            tick,
+            t_ns: 0,
+            slip: 0.1,
+            friction: 0.5,
+            valid: true,
+            true_optimal_slip: f64::NAN,
+        };
+        let answer = f.estimate(&input);
+        (answer, f.target().unwrap())
+    }
+
+    #[test]
+    fn the_answer_leaves_out_the_probe_and_the_target_carries_it() {
+        let sure = raw(0.12, 0.02);
+        let network = raw(0.2, 0.11);
+        // A quarter period in, the probe is at its crest.
+        let (answer, target) = fused(sure, network, 125);
+        let expected = fuse(sure, raw(0.2, 0.7));
+        assert_eq!(answer.optimal_slip, expected.optimal_slip);
+        assert_eq!(
+            answer.sigma,
+            expected.sigma * FuseConfig::DEFAULT.sigma_scale
+        );
+        // The probe reads the fusion's own σ.
+        let probe = Probe::DEFAULT.offset(125, expected.sigma);
+        assert!(probe > 0.0);
+        assert_eq!(target, expected.optimal_slip + probe);
+    }
+
+    #[test]
+    fn a_fit_without_an_interior_peak_leaves_the_answer_to_the_network() {
+        // `rls-cd` with its peak at the top of the range and no σ: the target is the plain
+        // mean, which drives the slip up to where the fit can see the curve turn; the answer
+        // is the network's own, with its own σ.
+        let peakless = raw(0.9, f64::NAN);
+        let network = raw(0.08, 0.11);
+        let (answer, target) = fused(peakless, network, 125);
+        assert_eq!(answer, network);
+        assert!((target - 0.49).abs() < 1e-12, "{target}");
+        // Without a usable network answer the fit is all there is.
+        let (answer, _) = fused(peakless, RawEstimate::INVALID, 125);
+        assert_eq!((answer.optimal_slip, answer.valid), (0.9, true));
+        let (answer, target) = fused(RawEstimate::INVALID, RawEstimate::INVALID, 125);
+        assert!(!answer.valid && target.is_nan());
     }
 
     #[test]

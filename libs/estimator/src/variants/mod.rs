@@ -61,6 +61,14 @@ pub trait OptimalSlipEstimator: Send {
     /// Consumes tick k's pair and returns λ̂* for tick k.
     fn estimate(&mut self, input: &EstimatorInput) -> RawEstimate;
 
+    /// The slip the last `estimate` asks the controller to hold, where it is not λ̂* itself:
+    /// a variant that excites the curve to learn it (`fuse`'s probe) says here where it wants
+    /// the slip, and its λ̂* stays its best answer (docs/estimators.md#answer-and-target). NaN
+    /// when it asks for nothing usable; `None` (every other variant): λ̂*.
+    fn target(&self) -> Option<f64> {
+        None
+    }
+
     /// Whether the last `estimate` asks the controller to release the brake now (only the
     /// `oracle` reference does).
     fn release_requested(&self) -> bool {
