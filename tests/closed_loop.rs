@@ -337,3 +337,28 @@ fn fuse_answers_its_guess_and_the_controller_holds_its_target() {
             > records.len() / 2
     );
 }
+
+/// After the snow gives way to dry the slip falls far below `fuse`'s set point and its fit
+/// stays unsure of the new peak; the climb asks for more while it does
+/// (docs/estimators.md#climb). `sds` with noise seed 3: 5.5 % beyond `gt` without it.
+#[test]
+fn the_climb_finds_the_grip_after_snow_gives_way_to_dry() {
+    let distance = |variant, climb: Option<f64>| {
+        let mut config = config("sds", variant);
+        config.seed = Some(3);
+        if let Some(sigmas) = climb {
+            config.estimator.fuse.climb.sigmas = sigmas;
+        }
+        let summary = run(&config).unwrap();
+        assert!(summary.stopped, "{variant}: {summary:?}");
+        summary.stop_distance_m
+    };
+    let gt = distance(VariantCode::Gt, None);
+    let with = distance(VariantCode::Fuse, None);
+    let without = distance(VariantCode::Fuse, Some(0.0));
+    assert!(with < 1.03 * gt, "fuse {with} m, gt {gt} m");
+    assert!(
+        without > 1.04 * gt,
+        "fuse without the climb {without} m, gt {gt} m"
+    );
+}

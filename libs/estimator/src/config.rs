@@ -153,7 +153,7 @@ impl EstimatorConfig {
             }
         }
         if self.variant == VariantCode::Fuse {
-            if let Some(problem) = self.fuse.probe.problem() {
+            if let Some(problem) = self.fuse.probe.problem().or(self.fuse.climb.problem()) {
                 return Err(BuildError::Fuse(problem));
             }
             if let Some(s) = self
@@ -231,6 +231,10 @@ mod tests {
         bad.fuse.sigma_scale = 0.0;
         let error = bad.validate().unwrap_err().to_string();
         assert!(error.contains("scale 0 of the reported σ"), "{error}");
+        let mut bad = good.clone();
+        bad.fuse.climb.max = 0.7;
+        let error = bad.validate().unwrap_err().to_string();
+        assert!(error.contains("climb bound 0.7"), "{error}");
         let mut bad = good;
         bad.fuse.second_sigma = Some(f64::NAN);
         let error = bad.validate().unwrap_err().to_string();

@@ -15,7 +15,8 @@ use slipstream_schemas::VariantCode;
 /// to a grippier runway both parts can agree on the old, low optimum and the set point never
 /// moves far enough to learn better. The fusion therefore asks the controller to hold its
 /// fusion plus a small [`Probe`], a dither sized by its σ, so that an unsure estimate keeps
-/// exciting the fit ([`OptimalSlipEstimator::target`]).
+/// exciting the fit, and plus a [`Climb`] while the slip lies far below it
+/// ([`OptimalSlipEstimator::target`]).
 ///
 /// What it answers as λ̂* is its best guess, not that target: the probe left out, and where
 /// the fit has no interior peak (`rls-cd`'s σ NaN: its curve still rising, or falling, at the
@@ -27,6 +28,8 @@ pub struct Fused {
     config: FuseConfig,
     /// The slip asked of the controller at the last estimate (NaN: none).
     target: f64,
+    /// Tick of the last pair whose slip ran away past the fusion ([`Climb`]).
+    runaway: Option<u64>,
 }
 
 /// Settings of `fuse`.
@@ -35,6 +38,7 @@ pub struct FuseConfig {
     /// The σ given to the second part's answer in place of its own (`None`: its own).
     pub second_sigma: Option<f64>,
     pub probe: Probe,
+    pub climb: Climb,
     /// Scale of the σ reported with the fusion's answer (the probe reads the σ unscaled),
     /// chosen so that the 2σ band holds λ* on about 95 % of ticks (docs/estimators.md#answer-and-target).
     pub sigma_scale: f64,
@@ -46,8 +50,54 @@ impl FuseConfig {
     pub const DEFAULT: Self = Self {
         second_sigma: Some(0.7),
         probe: Probe::DEFAULT,
+        climb: Climb::DEFAULT,
         sigma_scale: 0.5,
     };
+}
+
+/// Optimism below the peak. When the runway gains grip the wheel spins up, the slip falls far
+/// below the set point, and every pair the fit then sees lies on the rising side of the new
+/// curve: the fit is unsure and keeps the old, low optimum, and the PI raises the torque only
+/// as fast as its error allows (`sds`: the second after the snow gives way to dry). While the
+/// measured slip lies more than `below` under the fusion, `fuse` asks for min(`sigmas` · σ,
+/// `max`) more: on the rising side a set point too high costs a little slip, never the grip.
+/// Not within `hold_ticks` of a runaway — a slip more than `runaway` above the fusion, a wheel
+/// losing grip — since after the guard's release the slip lies under the set point too, on a
+/// runway with less grip, where asking for more would lock the wheel again
+/// (docs/estimators.md#climb).
+#[derive(serde::Serialize, Debug, Clone, Copy, PartialEq)]
+pub struct Climb {
+    pub sigmas: f64,
+    pub max: f64,
+    pub below: f64,
+    pub runaway: f64,
+    pub hold_ticks: u64,
+}
+
+impl Climb {
+    /// Chosen by sweep (docs/estimators.md#climb).
+    pub const DEFAULT: Self = Self {
+        sigmas: 0.25,
+        max: 0.1,
+        below: 0.05,
+        runaway: 0.1,
+        hold_ticks: 1000,
+    };
+
+    /// What is wrong with the settings, if anything.
+    pub fn problem(&self) -> Option<String> {
+        let finite = |x: f64| x.is_finite() && x >= 0.0;
+        if !(finite(self.sigmas) && finite(self.below) && finite(self.runaway)) {
+            Some(format!(
+                "climb amplitude {} σ, margin {} and runaway {} must be finite and ≥ 0",
+                self.sigmas, self.below, self.runaway
+            ))
+        } else if !(self.max.is_finite() && (0.0..0.5).contains(&self.max)) {
+            Some(format!("climb bound {} must be in [0, 0.5)", self.max))
+        } else {
+            None
+        }
+    }
 }
 
 /// A sine dither on the estimate, of amplitude min(`sigmas` · σ, `max`) and period
@@ -105,6 +155,27 @@ impl Fused {
             parts: [first, second],
             config,
             target: f64::NAN,
+            runaway: None,
+        }
+    }
+
+    /// The [`Climb`] of tick `input` for the fusion `fused`, after noting a runaway.
+    fn climb(&mut self, input: &EstimatorInput, fused: &RawEstimate) -> f64 {
+        let c = self.config.climb;
+        let slip = input.slip;
+        if !(input.valid && slip.is_finite() && fused.valid) {
+            return 0.0;
+        }
+        if slip > fused.optimal_slip + c.runaway {
+            self.runaway = Some(input.tick);
+        }
+        let calm = self
+            .runaway
+            .is_none_or(|t| input.tick.saturating_sub(t) > c.hold_ticks);
+        if calm && fused.sigma.is_finite() && slip < fused.optimal_slip - c.below {
+            (c.sigmas * fused.sigma).min(c.max)
+        } else {
+            0.0
         }
     }
 }
@@ -178,8 +249,9 @@ impl OptimalSlipEstimator for Fused {
             b.sigma = sigma;
         }
         let fused = fuse(a, b);
+        let climb = self.climb(input, &fused);
         self.target = if fused.valid {
-            fused.optimal_slip + self.config.probe.offset(input.tick, fused.sigma)
+            fused.optimal_slip + climb + self.config.probe.offset(input.tick, fused.sigma)
         } else {
             f64::NAN
         };
@@ -201,6 +273,8 @@ impl OptimalSlipEstimator for Fused {
         for part in &mut self.parts {
             part.reset();
         }
+        self.target = f64::NAN;
+        self.runaway = None;
     }
 }
 
@@ -301,6 +375,65 @@ mod tests {
         let probe = Probe::DEFAULT.offset(125, expected.sigma);
         assert!(probe > 0.0);
         assert_eq!(target, expected.optimal_slip + probe);
+    }
+
+    #[test]
+    fn the_target_climbs_while_the_slip_lies_below_and_not_after_a_runaway() {
+        let (sure, network) = (raw(0.12, 0.2), raw(0.2, 0.11));
+        let expected = fuse(sure, raw(0.2, 0.7));
+        let mut f = Fused::new(
+            Box::new(Constant(sure)),
+            Box::new(Constant(network)),
+            FuseConfig::DEFAULT,
+        );
+        // Ticks that are whole probe periods, where the probe is 0.
+        let at = |f: &mut Fused, tick: u64, slip: f64| {
+            let input = EstimatorInput {
+                tick,
+                t_ns: 0,
+                slip,
+                friction: 0.5,
+                valid: true,
+                true_optimal_slip: f64::NAN,
+            };
+            f.estimate(&input);
+            f.target().unwrap() - expected.optimal_slip
+        };
+        let c = Climb::DEFAULT;
+        let climb = (c.sigmas * expected.sigma).min(c.max);
+        assert!(climb > 0.0);
+        // At the set point, and a little under it: nothing.
+        assert!((at(&mut f, 0, expected.optimal_slip)).abs() < 1e-12);
+        assert!((at(&mut f, 500, expected.optimal_slip - 0.5 * c.below)).abs() < 1e-12);
+        // Far under it: the climb.
+        assert!((at(&mut f, 1000, 0.01) - climb).abs() < 1e-12);
+        // A wheel running away past the fusion, then under it again: held off for a while.
+        assert!((at(&mut f, 1500, expected.optimal_slip + 2.0 * c.runaway)).abs() < 1e-12);
+        assert!((at(&mut f, 2000, 0.01)).abs() < 1e-12);
+        assert!((at(&mut f, 1500 + c.hold_ticks + 500, 0.01) - climb).abs() < 1e-12);
+        // Reset forgets the runaway.
+        at(&mut f, 5000, 0.9);
+        f.reset();
+        assert!((at(&mut f, 5500, 0.01) - climb).abs() < 1e-12);
+        // Without a σ the fusion has no climb (the mean with a fit that has no peak reaches up
+        // already).
+        let mut peakless = Fused::new(
+            Box::new(Constant(raw(0.9, f64::NAN))),
+            Box::new(Constant(network)),
+            FuseConfig::DEFAULT,
+        );
+        let input = EstimatorInput {
+            tick: 0,
+            t_ns: 0,
+            slip: 0.01,
+            friction: 0.5,
+            valid: true,
+            true_optimal_slip: f64::NAN,
+        };
+        peakless.estimate(&input);
+        assert!((peakless.target().unwrap() - 0.55).abs() < 1e-12);
+        assert!(c.problem().is_none());
+        assert!(Climb { max: 0.5, ..c }.problem().unwrap().contains("bound"));
     }
 
     #[test]
