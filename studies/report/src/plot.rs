@@ -9,13 +9,16 @@ use std::path::Path;
 /// Points drawn per line at most; longer series are thinned evenly.
 const MAX_POINTS: usize = 2500;
 
-/// One estimator's λ̂* and σ over the ticks of a time response.
+/// One estimator's λ̂*, the slip it asked the controller to hold, and σ over the ticks of a
+/// time response.
 #[derive(Debug, Clone)]
 pub struct Line<'a> {
     pub name: &'a str,
     /// Time of each value [s].
     pub t_s: Vec<f64>,
     pub optimal_slip: Vec<f64>,
+    /// `target_slip` (docs/estimators.md#answer-and-target): drawn where it is not λ̂*.
+    pub target_slip: Vec<f64>,
     pub sigma: Vec<f64>,
 }
 
@@ -25,8 +28,17 @@ impl<'a> Line<'a> {
             name,
             t_s: estimates.iter().map(|e| e.t_ns as f64 * 1e-9).collect(),
             optimal_slip: estimates.iter().map(|e| e.optimal_slip).collect(),
+            target_slip: estimates.iter().map(|e| e.target_slip).collect(),
             sigma: estimates.iter().map(|e| e.sigma).collect(),
         }
+    }
+
+    /// Whether the slip asked for differs from λ̂* on some tick (`fuse`, `esc`).
+    fn asks_apart(&self) -> bool {
+        self.target_slip
+            .iter()
+            .zip(&self.optimal_slip)
+            .any(|(t, a)| t.is_finite() && a.is_finite() && t != a)
     }
 }
 
@@ -128,6 +140,12 @@ fn draw_estimates(
     let y_max = truth
         .iter()
         .chain(lines.iter().flat_map(|l| l.optimal_slip.iter()))
+        .chain(
+            lines
+                .iter()
+                .filter(|l| l.asks_apart())
+                .flat_map(|l| l.target_slip.iter()),
+        )
         .filter(|v| v.is_finite())
         .fold(0.05f64, |a, b| a.max(*b))
         .min(1.0)
@@ -156,6 +174,18 @@ fn draw_estimates(
             .map_err(plot_error)?
             .label(format!("λ̂* {}", line.name))
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2)));
+        if line.asks_apart() {
+            // Thin and pale under the answer: where the variant asked the slip to be held.
+            let pale = c.mix(0.45).stroke_width(1);
+            chart
+                .draw_series(LineSeries::new(
+                    finite_points(&line.t_s, &line.target_slip),
+                    pale,
+                ))
+                .map_err(plot_error)?
+                .label(format!("slip asked for, {}", line.name))
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], pale));
+        }
     }
     // The truth on top, dashed, so that a variant on it (gt) does not hide it.
     chart
@@ -443,5 +473,33 @@ mod tests {
         }
         // Anything else by its place.
         assert_eq!(colour("ratio", 2), PALETTE[2]);
+    }
+
+    #[test]
+    fn the_slip_asked_for_is_drawn_only_where_it_is_not_the_answer() {
+        let estimates = |apart: f64| -> Vec<Estimate> {
+            (0..100)
+                .map(|k| Estimate {
+                    t_ns: k * 1_000_000,
+                    optimal_slip: 0.1,
+                    target_slip: 0.1 + apart * (k as f64 * 0.1).sin(),
+                    sigma: 0.02,
+                    valid: 1,
+                    ..Estimate::default()
+                })
+                .collect()
+        };
+        let (asking, plain) = (estimates(0.02), estimates(0.0));
+        let lines = [
+            Line::of_estimates("fuse", &asking),
+            Line::of_estimates("rls-cd", &plain),
+        ];
+        let path = std::env::temp_dir().join(format!("slipstream-plot-{}.svg", std::process::id()));
+        let t: Vec<f64> = (0..100).map(|k| k as f64 * 1e-3).collect();
+        time_response(&path, "test", &t, &vec![0.12; 100], &lines).unwrap();
+        let svg = std::fs::read_to_string(&path).unwrap();
+        std::fs::remove_file(&path).unwrap();
+        assert!(svg.contains("slip asked for, fuse"), "{svg}");
+        assert!(!svg.contains("slip asked for, rls-cd"));
     }
 }
