@@ -286,14 +286,7 @@ mod tests {
         let mut estimator = Learned::new(VariantCode::MlpS, net, config).unwrap();
         let mut last = RawEstimate::INVALID;
         for (k, slip) in slips.enumerate() {
-            let input = EstimatorInput {
-                tick: 5 * k as u64,
-                t_ns: 0,
-                slip: f64::from(slip),
-                friction: f64::from(slip) * 3.0,
-                valid: true,
-                true_optimal_slip: f64::NAN,
-            };
+            let input = EstimatorInput::pair(5 * k as u64, f64::from(slip), f64::from(slip) * 3.0);
             last = estimator.estimate(&input);
         }
         last.optimal_slip
@@ -325,14 +318,7 @@ mod tests {
             ..LearnedConfig::default()
         };
         let mut estimator = Learned::new(VariantCode::MlpD, net, config).unwrap();
-        let input = |tick| EstimatorInput {
-            tick,
-            t_ns: 0,
-            slip: 0.1,
-            friction: 0.5,
-            valid: true,
-            true_optimal_slip: f64::NAN,
-        };
+        let input = |tick| EstimatorInput::pair(tick, 0.1, 0.5);
         let first = estimator.estimate(&input(0));
         for tick in 1..5 {
             assert_eq!(estimator.estimate(&input(tick)), first);

@@ -238,17 +238,6 @@ mod tests {
     use slipstream_plant::Friction;
     use slipstream_schemas::SurfaceCode;
 
-    fn input(tick: u64, slip: f64, friction: f64) -> EstimatorInput {
-        EstimatorInput {
-            tick,
-            t_ns: tick * 1_000_000,
-            slip,
-            friction,
-            valid: true,
-            true_optimal_slip: f64::NAN,
-        }
-    }
-
     /// The wheel follows the set point exactly: the centre should settle on the curve's peak.
     fn seek(surface: SurfaceCode, from: f64, ticks: u64) -> ExtremumSeeking {
         let friction = Friction::of_surface(surface).unwrap();
@@ -258,7 +247,11 @@ mod tests {
         });
         let mut set_point = from;
         for tick in 0..ticks {
-            let answer = esc.estimate(&input(tick, set_point, friction.mu(set_point)));
+            let answer = esc.estimate(&EstimatorInput::pair(
+                tick,
+                set_point,
+                friction.mu(set_point),
+            ));
             // The answer is the centre; the slip asked of the controller carries the dither.
             assert_eq!(answer.optimal_slip, esc.centre());
             set_point = esc.target().unwrap();
@@ -300,7 +293,7 @@ mod tests {
         let mut esc = ExtremumSeeking::new(EscConfig::DEFAULT);
         let before = esc.centre();
         for tick in 0..100 {
-            esc.estimate(&input(tick, 1.0, 0.1));
+            esc.estimate(&EstimatorInput::pair(tick, 1.0, 0.1));
         }
         let expected = before - 100.0 * EscConfig::DEFAULT.rate_per_s * TICK_S;
         assert!((esc.centre() - expected).abs() < 1e-12, "{}", esc.centre());
@@ -312,7 +305,8 @@ mod tests {
         let run = |esc: &mut ExtremumSeeking| {
             (0..300)
                 .map(|t| {
-                    let answer = esc.estimate(&input(t, 0.05 + 1e-4 * t as f64, 0.5));
+                    let answer =
+                        esc.estimate(&EstimatorInput::pair(t, 0.05 + 1e-4 * t as f64, 0.5));
                     (answer.optimal_slip, esc.target().unwrap())
                 })
                 .collect::<Vec<_>>()

@@ -347,15 +347,7 @@ mod tests {
             Box::new(Constant(b)),
             FuseConfig::DEFAULT,
         );
-        let input = EstimatorInput {
-            tick,
-            t_ns: 0,
-            slip: 0.1,
-            friction: 0.5,
-            valid: true,
-            true_optimal_slip: f64::NAN,
-        };
-        let answer = f.estimate(&input);
+        let answer = f.estimate(&EstimatorInput::pair(tick, 0.1, 0.5));
         (answer, f.target().unwrap())
     }
 
@@ -388,15 +380,7 @@ mod tests {
         );
         // Ticks that are whole probe periods, where the probe is 0.
         let at = |f: &mut Fused, tick: u64, slip: f64| {
-            let input = EstimatorInput {
-                tick,
-                t_ns: 0,
-                slip,
-                friction: 0.5,
-                valid: true,
-                true_optimal_slip: f64::NAN,
-            };
-            f.estimate(&input);
+            f.estimate(&EstimatorInput::pair(tick, slip, 0.5));
             f.target().unwrap() - expected.optimal_slip
         };
         let c = Climb::DEFAULT;
@@ -422,15 +406,7 @@ mod tests {
             Box::new(Constant(network)),
             FuseConfig::DEFAULT,
         );
-        let input = EstimatorInput {
-            tick: 0,
-            t_ns: 0,
-            slip: 0.01,
-            friction: 0.5,
-            valid: true,
-            true_optimal_slip: f64::NAN,
-        };
-        peakless.estimate(&input);
+        peakless.estimate(&EstimatorInput::pair(0, 0.01, 0.5));
         assert!((peakless.target().unwrap() - 0.55).abs() < 1e-12);
         assert!(c.problem().is_none());
         assert!(Climb { max: 0.5, ..c }.problem().unwrap().contains("bound"));

@@ -29,6 +29,21 @@ pub struct EstimatorInput {
     pub true_optimal_slip: f64,
 }
 
+#[cfg(test)]
+impl EstimatorInput {
+    /// A valid pair (λ̂, μ̂) at `tick`, without the truth: what the unit tests feed.
+    pub(crate) fn pair(tick: u64, slip: f64, friction: f64) -> Self {
+        Self {
+            tick,
+            t_ns: tick * 1_000_000,
+            slip,
+            friction,
+            valid: true,
+            true_optimal_slip: f64::NAN,
+        }
+    }
+}
+
 /// What a variant answers at a tick, before the output filter.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RawEstimate {

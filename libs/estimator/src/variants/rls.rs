@@ -498,14 +498,7 @@ mod tests {
     fn non_finite_pairs_are_ignored() {
         let mut rls = Rls::new(RlsConfig::default());
         let before = rls.parameters();
-        let input = EstimatorInput {
-            tick: 0,
-            t_ns: 0,
-            slip: f64::NAN,
-            friction: 0.3,
-            valid: true,
-            true_optimal_slip: f64::NAN,
-        };
+        let input = EstimatorInput::pair(0, f64::NAN, 0.3);
         let out = rls.estimate(&input);
         assert_eq!(rls.parameters(), before);
         assert!(out.optimal_slip.is_finite());
