@@ -362,3 +362,31 @@ fn the_climb_finds_the_grip_after_snow_gives_way_to_dry() {
         "fuse without the climb {without} m, gt {gt} m"
     );
 }
+
+/// Under heavy noise `fuse`'s inverse model differentiates over a longer τ
+/// (docs/physics.md#noise-stretch). `wds` at 20× the default noise, seed 3: 6.6 % beyond `gt`
+/// with τ fixed at 10 ms.
+#[test]
+fn the_noise_stretch_holds_fuse_near_gt_under_heavy_noise() {
+    let distance = |variant, stretch: bool| {
+        let mut config = config("wds", variant);
+        let noise = &mut config.scenario.noise;
+        noise.speed_sigma_mps *= 20.0;
+        noise.wheel_speed_sigma_radps *= 20.0;
+        config.seed = Some(3);
+        if !stretch {
+            config.estimator.inverse_model.noise_stretch = None;
+        }
+        let summary = run(&config).unwrap();
+        assert!(summary.stopped, "{variant}: {summary:?}");
+        summary.stop_distance_m
+    };
+    let gt = distance(VariantCode::Gt, true);
+    let with = distance(VariantCode::Fuse, true);
+    let without = distance(VariantCode::Fuse, false);
+    assert!(with < 1.03 * gt, "fuse {with} m, gt {gt} m");
+    assert!(
+        without > 1.05 * gt,
+        "fuse with τ fixed {without} m, gt {gt} m"
+    );
+}

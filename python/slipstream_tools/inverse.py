@@ -25,12 +25,16 @@ class Differentiator:
     """s / (τ s + 1)² and its lag 1 / (τ s + 1)², discretised exactly at the tick."""
 
     def __init__(self, tau_s: float, dt_s: float = TICK_S):
+        self.set_tau(tau_s, dt_s)
+        self.x1 = self.x2 = 0.0
+        self.primed = False
+
+    def set_tau(self, tau_s: float, dt_s: float = TICK_S) -> None:
+        """A new τ; the states are kept."""
         a = math.exp(-dt_s / tau_s)
         r = dt_s / tau_s
         self.a, self.b1, self.c, self.d = a, 1.0 - a, r * a, 1.0 - a - r * a
         self.inv_tau = 1.0 / tau_s
-        self.x1 = self.x2 = 0.0
-        self.primed = False
 
     def update(self, x: float) -> tuple[float, float]:
         """(the lagged value, the derivative) after input x."""
@@ -42,6 +46,36 @@ class Differentiator:
             self.x2 = self.a * self.x2 + self.c * self.x1 + self.d * x
             self.x1 = x1
         return self.x2, (self.x1 - self.x2) * self.inv_tau
+
+
+class SpeedNoise:
+    """The measured ground speed's noise over the reference σ 0.0045 m/s: the mean absolute
+    second difference of v, a plain mean over the first 200, then forgotten (weight 0.002) and
+    clipped at three times the level (docs/physics.md#noise-stretch)."""
+
+    REFERENCE_LEVEL = 0.0045 * math.sqrt(6.0) * math.sqrt(2.0 / math.pi)
+
+    def __init__(self):
+        self.level = self.REFERENCE_LEVEL
+        self.history: list[float] = []
+        self.differences = 0
+
+    def update(self, speed_mps: float) -> None:
+        if len(self.history) == 2:
+            older, last = self.history
+            d2 = abs(speed_mps - 2.0 * last + older)
+            self.differences += 1
+            if self.differences <= 200:
+                self.level += (d2 - self.level) / self.differences
+            else:
+                self.level += 0.002 * (min(d2, 3.0 * self.level) - self.level)
+        self.history = (self.history + [speed_mps])[-2:]
+
+    def gap(self) -> None:
+        self.history = []
+
+    def factor(self) -> float:
+        return self.level / self.REFERENCE_LEVEL
 
 
 @dataclass
@@ -60,9 +94,24 @@ class InverseModel:
         self.weight = config["wheel_equation_weight"]
         self.min_speed = config["min_speed_mps"]
         self.align_slip = config["align_slip"]
-        tau = config["differentiator_tau_s"]
-        self.speed, self.wheel, self.torque, self.slip = (Differentiator(tau) for _ in range(4))
+        self.tau0 = self.tau = config["differentiator_tau_s"]
+        # τ grows with the measured noise where the settings ask for it (`fuse`).
+        self.stretch = config.get("noise_stretch")
+        self.noise = SpeedNoise()
+        self.speed, self.wheel, self.torque, self.slip = (Differentiator(self.tau) for _ in range(4))
         self.last = Pair(0.0, 0.0, False)
+
+    def _follow_noise(self, speed_mps: float) -> None:
+        s = self.stretch
+        if s is None:
+            return
+        self.noise.update(speed_mps)
+        factor = (self.noise.factor() / s["from_factor"]) ** s["power"]
+        tau = self.tau0 * min(max(factor, 1.0), s["max"])
+        if abs(tau / self.tau - 1.0) > 0.01:
+            self.tau = tau
+            for f in (self.speed, self.wheel, self.torque, self.slip):
+                f.set_tau(tau)
 
     @classmethod
     def of_run(cls, run) -> "InverseModel":
@@ -80,8 +129,10 @@ class InverseModel:
     def update(self, m) -> Pair:
         """The pair of measurement m (a `samples.Measurement` or anything with its fields)."""
         if not self._plausible(m):
+            self.noise.gap()
             self.last = Pair(self.last.slip, self.last.friction, False)
             return self.last
+        self._follow_noise(m.speed_mps)
         v = self.v
         _, speed_rate = self.speed.update(m.speed_mps)
         _, wheel_rate = self.wheel.update(m.wheel_speed_radps)

@@ -23,7 +23,8 @@ import time
 from mcap.reader import make_reader
 
 from slipstream_tools import samples
-from slipstream_tools.replay import replay
+from slipstream_tools.inverse import InverseModel
+from slipstream_tools.replay import read, replay
 
 slipstream, out_dir = sys.argv[1:3]
 python = sys.executable
@@ -140,6 +141,31 @@ if a is not None:
     check("Python esc equals ours on every estimate of dws", len(a) == len(b) > 1000 and not differ,
           (len(a), len(b), differ[:5]))
     same_braking("Python esc brakes as ours", json.loads(theirs.stdout), json.loads(ours.stdout))
+
+# 3c. The inverse model's noise stretch (fuse, docs/physics.md#noise-stretch): the package's
+# InverseModel, fed a recording's measurements with its estimator's settings, gives the pairs
+# the stack's estimator recorded, at 20× the default noise, where τ grows.
+noisy = os.path.join(out_dir, "wds-20x.toml")
+with open(os.path.join(os.path.dirname(__file__), "..", "..", "scenarios", "wds.toml")) as f:
+    text = f.read()
+with open(noisy, "w") as f:
+    f.write(text.replace("sigma_mps = 0.0045", "sigma_mps = 0.09").replace("sigma_radps = 0.0045", "sigma_radps = 0.09"))
+out = run("run", "--scenario", noisy, "--estimator", "fuse", "--out", f"{out_dir}/fuse-20x.mcap", "--json")
+check("fuse runs at 20× the noise", out.returncode == 0, out.stderr[-2000:])
+if out.returncode == 0:
+    meta, measured, _ = read(f"{out_dir}/fuse-20x.mcap")
+    config = meta["estimator_config"]["inverse_model"]
+    check("fuse's manifest carries its noise stretch", config.get("noise_stretch") is not None, config)
+    model = InverseModel(meta["vehicle"], config)
+    recorded = {e.tick: e for e in estimates(f"{out_dir}/fuse-20x.mcap")}
+    differ = []
+    for m in measured:
+        pair, e = model.update(m), recorded[m.tick]
+        if pair.valid and (pair.slip, pair.friction) != (e.slip, e.friction):
+            differ.append(m.tick)
+    print(f"     τ at the end {model.tau * 1e3:.2f} ms (noise {model.noise.factor():.1f}× the reference)")
+    check("τ grew under the noise", model.tau > 1.5 * model.tau0, model.tau)
+    check("the Python pairs equal the stack's on every tick", not differ, differ[:5])
 
 # 3b. A PyTorch-style network (the shipped mlp-cl file, numpy forward pass): not the stack's
 # summation order, so close to mlp-cl rather than equal; and the same program on the narrow

@@ -6,7 +6,7 @@ use crate::variants::{
     ChangeDetection, EscConfig, ExtremumSeeking, FixedSetPoint, FuseConfig, Fused, GroundTruth,
     NoiseAdaptation, OptimalSlipEstimator, Rls, RlsConfig,
 };
-use crate::{Estimator, InverseModelConfig};
+use crate::{Estimator, InverseModelConfig, NoiseStretch};
 use slipstream_schemas::{VariantCode, TICK_S};
 use slipstream_vehicle::Vehicle;
 
@@ -37,6 +37,8 @@ pub enum BuildError {
     /// A network was asked of a variant that has none.
     #[error("estimator variant `{0}` has no network to load; the learned variants are mlp-s, mlp-d, kal, mlp-cl, mlp-r and fuse")]
     NoNetwork(VariantCode),
+    #[error("inverse model: {0}")]
+    InverseModel(String),
     #[error("fixed set point {0} must be a slip in (0, 1)")]
     FixedSlip(f64),
     #[error("output filter time constant {0} s must be finite and positive")]
@@ -102,7 +104,10 @@ impl EstimatorConfig {
         };
         Self {
             variant,
-            inverse_model: InverseModelConfig::default(),
+            inverse_model: InverseModelConfig {
+                noise_stretch: (variant == VariantCode::Fuse).then_some(NoiseStretch::DEFAULT),
+                ..InverseModelConfig::default()
+            },
             fixed_slip: Self::DEFAULT_FIXED_SLIP,
             rls,
             learned,
@@ -143,6 +148,9 @@ impl EstimatorConfig {
         let stretch = self.output_filter_max_stretch;
         if !(stretch.is_finite() && stretch >= 1.0) {
             return Err(BuildError::FilterStretch(stretch));
+        }
+        if let Some(problem) = self.inverse_model.noise_stretch.and_then(|n| n.problem()) {
+            return Err(BuildError::InverseModel(problem));
         }
         if self.variant == VariantCode::Fixed && !(self.fixed_slip > 0.0 && self.fixed_slip < 1.0) {
             return Err(BuildError::FixedSlip(self.fixed_slip));

@@ -125,18 +125,29 @@ pub struct Filtered {
 
 impl BandLimitedDifferentiator {
     pub fn new(tau_s: f64, dt_s: f64) -> Self {
-        let a = (-dt_s / tau_s).exp();
-        let r = dt_s / tau_s;
-        Self {
-            a,
-            b1: 1.0 - a,
-            c: r * a,
-            d: 1.0 - a - r * a,
-            inv_tau: 1.0 / tau_s,
+        let mut filter = Self {
+            a: 0.0,
+            b1: 0.0,
+            c: 0.0,
+            d: 0.0,
+            inv_tau: 0.0,
             x1: 0.0,
             x2: 0.0,
             primed: false,
-        }
+        };
+        filter.set_tau(tau_s, dt_s);
+        filter
+    }
+
+    /// Changes τ and keeps the states: the filter goes on from where it is.
+    pub fn set_tau(&mut self, tau_s: f64, dt_s: f64) {
+        let a = (-dt_s / tau_s).exp();
+        let r = dt_s / tau_s;
+        self.a = a;
+        self.b1 = 1.0 - a;
+        self.c = r * a;
+        self.d = 1.0 - a - r * a;
+        self.inv_tau = 1.0 / tau_s;
     }
 
     /// Feeds one sample. The first sample sets both states, as if the input had been constant
@@ -195,6 +206,35 @@ mod tests {
             }
         }
         assert!(worst < 0.02 * w, "worst error {worst}");
+    }
+
+    /// The inverse model moves τ in steps of about 1 % (docs/physics.md#noise-stretch): the
+    /// states are kept, so each step changes the derivative by about as much. While τ doubles
+    /// over a second the derivative reads a few percent low; then it settles on the new τ's lag.
+    #[test]
+    fn a_new_tau_keeps_the_state_and_takes_its_own_lag() {
+        let ramp = |k: usize| 3.0 - 2.5 * k as f64 * 1e-3;
+        let mut d = BandLimitedDifferentiator::new(0.01, 1e-3);
+        for k in 0..500 {
+            d.update(ramp(k));
+        }
+        let mut tau = 0.01;
+        for k in 500..1500 {
+            if k % 5 == 0 && tau < 0.02 {
+                tau = (tau * 1.01f64).min(0.02);
+                d.set_tau(tau, 1e-3);
+            }
+            let out = d.update(ramp(k));
+            assert!(
+                (out.derivative + 2.5).abs() < 0.25,
+                "tick {k}, τ {tau}: {out:?}"
+            );
+        }
+        let out = d.update(ramp(1500));
+        assert!((out.derivative + 2.5).abs() < 5e-3, "{out:?}");
+        // The lag of (τ s + 1)² with the new τ: 2τ = 40 ms.
+        let lag_s = (out.value - ramp(1500)) / 2.5;
+        assert!((lag_s - 0.04).abs() <= 1e-3, "{out:?}");
     }
 
     #[test]
