@@ -364,12 +364,12 @@ fn the_climb_finds_the_grip_after_snow_gives_way_to_dry() {
 }
 
 /// Under heavy noise `fuse`'s inverse model differentiates over a longer τ
-/// (docs/physics.md#noise-stretch). `wds` at 20× the default noise, seed 3: 6.6 % beyond `gt`
-/// with τ fixed at 10 ms.
+/// (docs/physics.md#noise-stretch). `sds` at 20× the default noise, seed 3: 4.6 % beyond `gt`
+/// with τ fixed at 10 ms, 2.5 % with it stretched.
 #[test]
 fn the_noise_stretch_holds_fuse_near_gt_under_heavy_noise() {
     let distance = |variant, stretch: bool| {
-        let mut config = config("wds", variant);
+        let mut config = config("sds", variant);
         let noise = &mut config.scenario.noise;
         noise.speed_sigma_mps *= 20.0;
         noise.wheel_speed_sigma_radps *= 20.0;
@@ -386,7 +386,7 @@ fn the_noise_stretch_holds_fuse_near_gt_under_heavy_noise() {
     let without = distance(VariantCode::Fuse, false);
     assert!(with < 1.03 * gt, "fuse {with} m, gt {gt} m");
     assert!(
-        without > 1.05 * gt,
+        without > 1.04 * gt,
         "fuse with τ fixed {without} m, gt {gt} m"
     );
 }

@@ -79,7 +79,7 @@ impl Climb {
     pub const DEFAULT: Self = Self {
         sigmas: 0.25,
         max: 0.1,
-        below: 0.05,
+        below: 0.02,
         runaway: 0.1,
         hold_ticks: 1000,
     };
@@ -347,7 +347,8 @@ mod tests {
             Box::new(Constant(b)),
             FuseConfig::DEFAULT,
         );
-        let answer = f.estimate(&EstimatorInput::pair(tick, 0.1, 0.5));
+        // A slip within the climb's margin of the fusion: no climb.
+        let answer = f.estimate(&EstimatorInput::pair(tick, 0.11, 0.5));
         (answer, f.target().unwrap())
     }
 
