@@ -20,6 +20,26 @@ fn trace(config: &RunConfig) -> (RunSummary, Vec<TickRecord>) {
     (summary, records)
 }
 
+/// Stopping distance of `variant` on `scenario` with both sensor σ scaled by `noise_scale`,
+/// noise seed `seed`, and the settings `edit` makes; the run must stop.
+fn noisy_distance(
+    scenario: &str,
+    variant: VariantCode,
+    noise_scale: f64,
+    seed: u64,
+    edit: impl FnOnce(&mut RunConfig),
+) -> f64 {
+    let mut config = config(scenario, variant);
+    let noise = &mut config.scenario.noise;
+    noise.speed_sigma_mps *= noise_scale;
+    noise.wheel_speed_sigma_radps *= noise_scale;
+    config.seed = Some(seed);
+    edit(&mut config);
+    let summary = run(&config).unwrap();
+    assert!(summary.stopped, "{scenario}/{variant}: {summary:?}");
+    summary.stop_distance_m
+}
+
 /// Stopping distance with μ held at μ* all the way: a constant deceleration μ* F_z / M.
 fn ideal_distance_m(scenario: &Scenario, surface: SurfaceCode) -> f64 {
     let mu_star = Friction::of_surface(surface).unwrap().optimum().friction;
@@ -267,14 +287,7 @@ fn learned_warm_up_offers_no_estimate_and_the_controller_holds_its_fallback() {
 #[test]
 fn fuse_follows_a_sure_fit_and_holds_up_under_heavy_noise() {
     let distance = |scenario: &str, variant, noise_scale: f64, seed| {
-        let mut config = config(scenario, variant);
-        let noise = &mut config.scenario.noise;
-        noise.speed_sigma_mps *= noise_scale;
-        noise.wheel_speed_sigma_radps *= noise_scale;
-        config.seed = Some(seed);
-        let summary = run(&config).unwrap();
-        assert!(summary.stopped, "{scenario}/{variant}: {summary:?}");
-        summary.stop_distance_m
+        noisy_distance(scenario, variant, noise_scale, seed, |_| ())
     };
     let (fused, fit) = (
         distance("d", VariantCode::Fuse, 1.0, 1),
@@ -369,17 +382,11 @@ fn the_climb_finds_the_grip_after_snow_gives_way_to_dry() {
 #[test]
 fn the_noise_stretch_holds_fuse_near_gt_under_heavy_noise() {
     let distance = |variant, stretch: bool| {
-        let mut config = config("sds", variant);
-        let noise = &mut config.scenario.noise;
-        noise.speed_sigma_mps *= 20.0;
-        noise.wheel_speed_sigma_radps *= 20.0;
-        config.seed = Some(3);
-        if !stretch {
-            config.estimator.inverse_model.noise_stretch = None;
-        }
-        let summary = run(&config).unwrap();
-        assert!(summary.stopped, "{variant}: {summary:?}");
-        summary.stop_distance_m
+        noisy_distance("sds", variant, 20.0, 3, |c| {
+            if !stretch {
+                c.estimator.inverse_model.noise_stretch = None;
+            }
+        })
     };
     let gt = distance(VariantCode::Gt, true);
     let with = distance(VariantCode::Fuse, true);
@@ -388,5 +395,28 @@ fn the_noise_stretch_holds_fuse_near_gt_under_heavy_noise() {
     assert!(
         without > 1.04 * gt,
         "fuse with τ fixed {without} m, gt {gt} m"
+    );
+}
+
+/// Under heavy noise `rls-cd`'s covariance claims more than its fit knows, and `fuse` trusts
+/// the network more (docs/estimators.md#trust-under-noise). `wds` at 20× the default noise,
+/// seed 3: the fit holds a wet runway's peak (≈ 0.13) on the snow (λ* 0.06); 3.6 % beyond
+/// `gt` with the network's σ fixed, 2.9 % with it narrowed.
+#[test]
+fn fuse_trusts_the_network_more_under_heavy_noise() {
+    let distance = |variant, trust: bool| {
+        noisy_distance("wds", variant, 20.0, 3, |c| {
+            if !trust {
+                c.estimator.fuse.trust.power = 0.0;
+            }
+        })
+    };
+    let gt = distance(VariantCode::Gt, true);
+    let with = distance(VariantCode::Fuse, true);
+    let without = distance(VariantCode::Fuse, false);
+    assert!(with < 1.03 * gt, "fuse {with} m, gt {gt} m");
+    assert!(
+        without > 1.033 * gt,
+        "fuse with the network's σ fixed {without} m, gt {gt} m"
     );
 }

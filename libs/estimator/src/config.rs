@@ -161,7 +161,13 @@ impl EstimatorConfig {
             }
         }
         if self.variant == VariantCode::Fuse {
-            if let Some(problem) = self.fuse.probe.problem().or(self.fuse.climb.problem()) {
+            let fuse = &self.fuse;
+            if let Some(problem) = fuse
+                .probe
+                .problem()
+                .or(fuse.climb.problem())
+                .or(fuse.trust.problem())
+            {
                 return Err(BuildError::Fuse(problem));
             }
             if let Some(s) = self

@@ -37,6 +37,8 @@ pub struct Fused {
 pub struct FuseConfig {
     /// The σ given to the second part's answer in place of its own (`None`: its own).
     pub second_sigma: Option<f64>,
+    /// How that σ narrows as the first part's measured noise grows.
+    pub trust: NoiseTrust,
     pub probe: Probe,
     pub climb: Climb,
     /// Scale of the σ reported with the fusion's answer (the probe reads the σ unscaled),
@@ -49,10 +51,53 @@ impl FuseConfig {
     /// (docs/estimators.md#fuse: its error is a bias that lasts, not noise that averages out).
     pub const DEFAULT: Self = Self {
         second_sigma: Some(0.7),
+        trust: NoiseTrust::DEFAULT,
         probe: Probe::DEFAULT,
         climb: Climb::DEFAULT,
         sigma_scale: 0.5,
     };
+}
+
+/// Under heavy noise the network is trusted more: the σ given to it is divided by
+/// max(1, f / `from_factor`)^`power`, f the noise factor `rls-cd`'s part measures
+/// ([`OptimalSlipEstimator::noise_factor`]). `rls-cd`'s σ comes from its covariance, which its
+/// noise adaptation bounds more tightly the noisier the pairs, so under heavy noise it claims
+/// more than its fit knows; the network's error does not grow with the noise
+/// (docs/estimators.md#trust-under-noise).
+#[derive(serde::Serialize, Debug, Clone, Copy, PartialEq)]
+pub struct NoiseTrust {
+    pub from_factor: f64,
+    pub power: f64,
+}
+
+impl NoiseTrust {
+    /// Chosen by sweep (docs/estimators.md#trust-under-noise): from a noise factor of 1.8 (about
+    /// 15× the default sensor noise, with the inverse model's noise stretch), as its square.
+    pub const DEFAULT: Self = Self {
+        from_factor: 1.8,
+        power: 2.0,
+    };
+
+    /// The divisor of the network's σ at noise factor `factor`.
+    pub fn divisor(&self, factor: f64) -> f64 {
+        if factor <= self.from_factor {
+            return 1.0;
+        }
+        (factor / self.from_factor).powf(self.power)
+    }
+
+    /// What is wrong with the settings, if anything.
+    pub fn problem(&self) -> Option<String> {
+        let ok = |x: f64| x.is_finite() && x > 0.0;
+        if ok(self.from_factor) && self.power.is_finite() && self.power >= 0.0 {
+            None
+        } else {
+            Some(format!(
+                "network trust from noise factor {} (must be finite and positive) with power {} (finite, ≥ 0)",
+                self.from_factor, self.power
+            ))
+        }
+    }
 }
 
 /// Optimism below the peak. When the runway gains grip the wheel spins up, the slip falls far
@@ -246,7 +291,7 @@ impl OptimalSlipEstimator for Fused {
         let (a, own) = (first.estimate(input), second.estimate(input));
         let mut b = own;
         if let Some(sigma) = self.config.second_sigma {
-            b.sigma = sigma;
+            b.sigma = sigma / self.config.trust.divisor(first.noise_factor());
         }
         let fused = fuse(a, b);
         let climb = self.climb(input, &fused);
@@ -298,6 +343,49 @@ mod tests {
         assert!((f.sigma - (9e-5f64 + 9e-4).sqrt()).abs() < 1e-12, "{f:?}");
         let even = fuse(raw(0.10, 0.02), raw(0.20, 0.02));
         assert!((even.optimal_slip - 0.15).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_network_is_trusted_more_only_under_heavy_noise() {
+        let t = NoiseTrust::DEFAULT;
+        assert_eq!(t.divisor(1.0), 1.0);
+        assert_eq!(t.divisor(1.8), 1.0);
+        assert!((t.divisor(3.6) - 4.0).abs() < 1e-12);
+        assert!(t.problem().is_none());
+        assert!(NoiseTrust {
+            from_factor: 0.0,
+            ..t
+        }
+        .problem()
+        .is_some());
+        assert!(NoiseTrust { power: -1.0, ..t }.problem().is_some());
+        // In the fusion: a part that reports a noise factor of 3.6 gives the network a
+        // quarter of its σ (0.7 / 4), so the fusion moves towards the network's answer.
+        struct Noisy(RawEstimate, f64);
+        impl OptimalSlipEstimator for Noisy {
+            fn variant(&self) -> VariantCode {
+                VariantCode::RlsCd
+            }
+            fn estimate(&mut self, _: &EstimatorInput) -> RawEstimate {
+                self.0
+            }
+            fn noise_factor(&self) -> f64 {
+                self.1
+            }
+            fn reset(&mut self) {}
+        }
+        let (fit, network) = (raw(0.13, 0.3), raw(0.06, 0.11));
+        let answer = |factor| {
+            let mut f = Fused::new(
+                Box::new(Noisy(fit, factor)),
+                Box::new(Constant(network)),
+                FuseConfig::DEFAULT,
+            );
+            f.estimate(&EstimatorInput::pair(0, 0.1, 0.2)).optimal_slip
+        };
+        assert_eq!(answer(1.0), fuse(fit, raw(0.06, 0.7)).optimal_slip);
+        assert_eq!(answer(3.6), fuse(fit, raw(0.06, 0.175)).optimal_slip);
+        assert!(answer(3.6) < answer(1.0) - 0.02);
     }
 
     #[test]

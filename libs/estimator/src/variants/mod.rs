@@ -8,7 +8,7 @@ mod rls;
 
 pub use esc::{EscConfig, ExtremumSeeking};
 pub use fixed::FixedSetPoint;
-pub use fused::{fuse, Climb, FuseConfig, Fused, Probe};
+pub use fused::{fuse, Climb, FuseConfig, Fused, NoiseTrust, Probe};
 pub use gt::GroundTruth;
 pub use rls::{ChangeDetection, NoiseAdaptation, PeakFinder, Rls, RlsConfig, LOCKED_SLIP};
 
