@@ -8,7 +8,8 @@ sees what the stack's own estimators see.
 
 Of the stack's measurement guard it keeps the checks of one measurement (finite, above the
 minimum speed, wheel speed within free rolling); the frozen-sensor and jump checks, which look
-at several, are the stack's alone.
+at several, are the stack's alone. With `fuse`'s settings the differentiators' τ grows with
+the measured speed noise, as the stack's does (docs/physics.md#noise-stretch).
 """
 
 from __future__ import annotations
