@@ -376,21 +376,24 @@ fn the_climb_finds_the_grip_after_snow_gives_way_to_dry() {
     );
 }
 
+/// `gt`'s and `fuse`'s stopping distances on `scenario` at 20× the default noise, noise seed 3,
+/// and `fuse`'s with one of its settings taken away by `ablate`.
+fn at_twenty_times_the_noise(scenario: &str, ablate: fn(&mut RunConfig)) -> [f64; 3] {
+    [
+        noisy_distance(scenario, VariantCode::Gt, 20.0, 3, |_| ()),
+        noisy_distance(scenario, VariantCode::Fuse, 20.0, 3, |_| ()),
+        noisy_distance(scenario, VariantCode::Fuse, 20.0, 3, ablate),
+    ]
+}
+
 /// Under heavy noise `fuse`'s inverse model differentiates over a longer τ
 /// (docs/physics.md#noise-stretch). `sds` at 20× the default noise, seed 3: 4.6 % beyond `gt`
 /// with τ fixed at 10 ms, 2.5 % with it stretched.
 #[test]
 fn the_noise_stretch_holds_fuse_near_gt_under_heavy_noise() {
-    let distance = |variant, stretch: bool| {
-        noisy_distance("sds", variant, 20.0, 3, |c| {
-            if !stretch {
-                c.estimator.inverse_model.noise_stretch = None;
-            }
-        })
-    };
-    let gt = distance(VariantCode::Gt, true);
-    let with = distance(VariantCode::Fuse, true);
-    let without = distance(VariantCode::Fuse, false);
+    let [gt, with, without] = at_twenty_times_the_noise("sds", |c| {
+        c.estimator.inverse_model.noise_stretch = None;
+    });
     assert!(with < 1.03 * gt, "fuse {with} m, gt {gt} m");
     assert!(
         without > 1.04 * gt,
@@ -404,16 +407,9 @@ fn the_noise_stretch_holds_fuse_near_gt_under_heavy_noise() {
 /// `gt` with the network's σ fixed, 2.9 % with it narrowed.
 #[test]
 fn fuse_trusts_the_network_more_under_heavy_noise() {
-    let distance = |variant, trust: bool| {
-        noisy_distance("wds", variant, 20.0, 3, |c| {
-            if !trust {
-                c.estimator.fuse.trust.power = 0.0;
-            }
-        })
-    };
-    let gt = distance(VariantCode::Gt, true);
-    let with = distance(VariantCode::Fuse, true);
-    let without = distance(VariantCode::Fuse, false);
+    let [gt, with, without] = at_twenty_times_the_noise("wds", |c| {
+        c.estimator.fuse.trust.power = 0.0;
+    });
     assert!(with < 1.03 * gt, "fuse {with} m, gt {gt} m");
     assert!(
         without > 1.033 * gt,

@@ -37,7 +37,7 @@ impl Default for InverseModelConfig {
 
 /// How far the differentiator's τ grows with the sensor noise (docs/physics.md#noise-stretch):
 /// τ = `differentiator_tau_s` · clamp((f / `from_factor`)^`power`, 1, `max`), f the noise
-/// factor of the measured ground speed ([`SpeedNoise`]). μ̂ is a derivative, and its noise
+/// factor of the measured ground speed (its noise over the reference σ 0.0045 m/s). μ̂ is a derivative, and its noise
 /// falls about as τ^−1.5 while its lag grows as 2τ: under heavy noise a slower, cleaner μ̂ tells
 /// the fit more than a fast one.
 #[derive(serde::Serialize, Debug, Clone, Copy, PartialEq)]
@@ -94,7 +94,7 @@ impl NoiseStretch {
 /// differences, then a forgotten mean (weight [`SpeedNoise::WEIGHT`] a tick) of differences
 /// clipped at three times the level, so that a transient moves it little.
 #[derive(Debug, Clone, PartialEq)]
-pub struct SpeedNoise {
+struct SpeedNoise {
     level: f64,
     /// The last two accepted speeds, oldest first, and how many of them there are.
     history: [f64; 2],
@@ -104,16 +104,16 @@ pub struct SpeedNoise {
 
 impl SpeedNoise {
     /// The speed noise the settings were chosen at [m/s].
-    pub const REFERENCE_SIGMA_MPS: f64 = 0.0045;
-    pub const START: u32 = 200;
-    pub const WEIGHT: f64 = 0.002;
+    const REFERENCE_SIGMA_MPS: f64 = 0.0045;
+    const START: u32 = 200;
+    const WEIGHT: f64 = 0.002;
 
     /// E|v[k] − 2 v[k−1] + v[k−2]| at the reference noise: σ √6 √(2/π).
     fn reference_level() -> f64 {
         Self::REFERENCE_SIGMA_MPS * 6f64.sqrt() * (2.0 / std::f64::consts::PI).sqrt()
     }
 
-    pub fn new() -> Self {
+    fn new() -> Self {
         Self {
             level: Self::reference_level(),
             history: [0.0; 2],
@@ -123,7 +123,7 @@ impl SpeedNoise {
     }
 
     /// Feeds an accepted measurement's ground speed.
-    pub fn update(&mut self, speed_mps: f64) {
+    fn update(&mut self, speed_mps: f64) {
         if self.in_history == 2 {
             let [older, last] = self.history;
             let d2 = (speed_mps - 2.0 * last + older).abs();
@@ -139,19 +139,13 @@ impl SpeedNoise {
     }
 
     /// A gap in the measurements: the next difference starts after it.
-    pub fn gap(&mut self) {
+    fn gap(&mut self) {
         self.in_history = 0;
     }
 
     /// The measured noise over the reference (1 until measured).
-    pub fn factor(&self) -> f64 {
+    fn factor(&self) -> f64 {
         self.level / Self::reference_level()
-    }
-}
-
-impl Default for SpeedNoise {
-    fn default() -> Self {
-        Self::new()
     }
 }
 
@@ -219,11 +213,6 @@ impl InverseModel {
     /// [`NoiseStretch`].
     pub fn tau_s(&self) -> f64 {
         self.tau_s
-    }
-
-    /// The measured noise on the ground speed over the reference ([`SpeedNoise`]).
-    pub fn noise_factor(&self) -> f64 {
-        self.noise.factor()
     }
 
     /// Follows the measured noise with τ, where the settings ask for it. τ moves in steps of

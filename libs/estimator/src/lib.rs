@@ -13,7 +13,7 @@ mod pipeline;
 pub mod variants;
 
 pub use config::{BuildError, EstimatorConfig};
-pub use inverse::{InverseModel, InverseModelConfig, NoiseStretch, SlipFriction, SpeedNoise};
+pub use inverse::{InverseModel, InverseModelConfig, NoiseStretch, SlipFriction};
 pub use pipeline::{
     plausible, Bank, Estimator, Rmse, MAX_PLAUSIBLE_OPTIMAL_SLIP, MIN_PLAUSIBLE_OPTIMAL_SLIP,
 };
