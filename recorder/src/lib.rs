@@ -3,9 +3,12 @@
 //! A sample's message is the CDR header followed by the sample's raw bytes — no per-field
 //! encoding — except `/stack/log`, which is written as `rcl_interfaces/msg/Log` so that
 //! Foxglove's Log panel and rerun's TextLog show it. Chunks are zstd-compressed (no worker
-//! threads) and closed every 250 ms, so a killed recorder loses at most the last quarter second.
+//! threads); what the recorder has taken reaches the file every 250 ms, so a killed recorder
+//! loses at most the last quarter second (in lockstep, an unchunked file compressed at the end:
+//! `spool`).
 
 mod log;
+mod spool;
 
 pub use log::{log_cdr, LOG_SCHEMA, LOG_SCHEMA_NAME};
 
@@ -55,7 +58,8 @@ pub const CHANNELS: [ChannelDef; 6] = [
     },
 ];
 
-/// Chunks are closed at least this often: what a killed recorder can lose.
+/// Written messages reach the file at least this often (a chunk closes, or the spool is
+/// written): what a killed recorder can lose.
 pub const CHUNK_PERIOD: Duration = Duration::from_millis(250);
 
 /// How every MCAP file of the project is written (recordings, recovered files, replay outputs),
@@ -78,10 +82,10 @@ pub enum Compress {
     /// As it writes: each chunk is zstd as it closes (realtime runs, where the loop leaves the
     /// cores idle most of each millisecond).
     Inline,
-    /// Once, when the run is over: chunks are written uncompressed while the run goes on and
-    /// the finished file is then rewritten with zstd chunks (lockstep runs, where the loop
-    /// keeps both cores busy and zstd's streaming of every small message costs the loop most
-    /// of what recording costs it). The file has the same records either way.
+    /// Once, when the run is over: the messages go into an unchunked file while the run goes
+    /// on (their records laid out by the `spool`) and the finished file is then rewritten with
+    /// zstd chunks (lockstep runs, where the loop keeps both cores busy and whatever the
+    /// recorder spends on a message comes off it). The file has the same records either way.
     AtFinish,
 }
 
@@ -97,6 +101,11 @@ pub enum RecordError {
     Mcap(#[from] mcap::McapError),
     #[error("no channel records topic `{0}`")]
     UnknownTopic(&'static str),
+    #[error("writing the recording {path}: {source}")]
+    Write {
+        path: String,
+        source: std::io::Error,
+    },
     #[error("compressing the finished recording {path}: {source}")]
     Compress {
         path: String,
@@ -104,9 +113,17 @@ pub enum RecordError {
     },
 }
 
+/// Where the messages go.
+enum Sink {
+    /// The MCAP crate's writer, chunking and compressing as it goes ([`Compress::Inline`]).
+    Chunks(Box<Writer<BufWriter<File>>>),
+    /// Message records appended by hand to an unchunked file ([`Compress::AtFinish`]).
+    Spool(spool::Spool),
+}
+
 /// One MCAP file being written.
 pub struct Recorder {
-    writer: Writer<BufWriter<File>>,
+    sink: Sink,
     path: std::path::PathBuf,
     compress: Compress,
     channels: [u16; 6],
@@ -141,13 +158,12 @@ impl Recorder {
         })?;
         let mut options = write_options(LIBRARY);
         if compress == Compress::AtFinish {
-            // What the rewrite at the finish computes again is not computed here: the data
-            // section's CRC (a second pass over every byte) and the message indexes. The chunks
-            // keep their CRCs, which is what `recover` checks a killed run's file by.
+            // The crate writes the opening records; the messages go through the spool. What
+            // the rewrite at the finish computes is not computed here (chunks, indexes, CRCs).
             options = options
+                .use_chunks(false)
                 .compression(None)
-                .calculate_data_section_crc(false)
-                .emit_message_indexes(false);
+                .calculate_data_section_crc(false);
         }
         // Large writes: the file gets a few system calls a chunk, not one every 8 KiB.
         let mut writer = options.create(BufWriter::with_capacity(1 << 20, file))?;
@@ -156,8 +172,19 @@ impl Recorder {
             name: "slipstream.run".to_owned(),
             metadata: manifest.clone(),
         })?;
+        let sink = match compress {
+            Compress::Inline => Sink::Chunks(Box::new(writer)),
+            Compress::AtFinish => {
+                Sink::Spool(
+                    spool::Spool::after(writer).map_err(|source| RecordError::Write {
+                        path: path.display().to_string(),
+                        source,
+                    })?,
+                )
+            }
+        };
         Ok(Self {
-            writer,
+            sink,
             path: path.to_owned(),
             compress,
             channels,
@@ -176,7 +203,12 @@ impl Recorder {
             log_time: self.start_epoch_ns + t_ns,
             publish_time: publish_time_ns,
         };
-        self.writer.write_to_known_channel(&header, &self.scratch)?;
+        match &mut self.sink {
+            Sink::Chunks(writer) => writer.write_to_known_channel(&header, &self.scratch)?,
+            Sink::Spool(spool) => spool
+                .push(&header, &self.scratch)
+                .map_err(|source| self.write_failed(source))?,
+        }
         self.counts[index] += 1;
         self.since_clock += 1;
         // Reading the clock costs as much as writing a message: look every 64 messages.
@@ -184,10 +216,20 @@ impl Recorder {
             self.since_clock = 0;
             self.last_chunk.elapsed() >= CHUNK_PERIOD
         } {
-            self.writer.flush()?;
+            match &mut self.sink {
+                Sink::Chunks(writer) => writer.flush()?,
+                Sink::Spool(spool) => spool.flush().map_err(|source| self.write_failed(source))?,
+            }
             self.last_chunk = Instant::now();
         }
         Ok(())
+    }
+
+    fn write_failed(&self, source: std::io::Error) -> RecordError {
+        RecordError::Write {
+            path: self.path.display().to_string(),
+            source,
+        }
     }
 
     /// Records a sample of a fixed-layout channel: the CDR header and its raw bytes.
@@ -222,17 +264,23 @@ impl Recorder {
 
     /// Writes the summary and index records and closes the file (compressing it first with
     /// [`Compress::AtFinish`]).
-    pub fn finish(mut self) -> Result<[u64; 6], RecordError> {
-        self.writer.finish()?;
-        let failed = |source| RecordError::Compress {
+    pub fn finish(self) -> Result<[u64; 6], RecordError> {
+        let failed = |source| RecordError::Write {
             path: self.path.display().to_string(),
             source,
         };
-        // Flushed here, where a failure is reported, not on drop, where it would be lost.
-        self.writer
-            .into_inner()
-            .into_inner()
-            .map_err(|e| failed(e.into_error()))?;
+        match self.sink {
+            Sink::Chunks(mut writer) => {
+                writer.finish()?;
+                // Flushed here, where a failure is reported, not on drop, where it would be
+                // lost.
+                (*writer)
+                    .into_inner()
+                    .into_inner()
+                    .map_err(|e| failed(e.into_error()))?;
+            }
+            Sink::Spool(spool) => spool.finish().map_err(failed)?,
+        }
         if self.compress == Compress::AtFinish {
             compress_finished(&self.path)?;
         }
@@ -256,9 +304,10 @@ fn add_channels<W: std::io::Write + std::io::Seek>(
     Ok(channels)
 }
 
-/// Rewrites a finished, uncompressed recording with zstd chunks: the same channels, metadata
-/// and messages (sequence, log and publish times), in the same order. The new file is written
-/// beside it and renamed over it, so an interrupted rewrite leaves the uncompressed file whole.
+/// Rewrites a finished, uncompressed (unchunked) recording with zstd chunks: the same
+/// channels, metadata and messages (sequence, log and publish times), in the same order. The
+/// new file is written beside it and renamed over it, so an interrupted rewrite leaves the
+/// uncompressed file whole.
 fn compress_finished(path: &Path) -> Result<(), RecordError> {
     let failed = |source| RecordError::Compress {
         path: path.display().to_string(),
