@@ -125,7 +125,6 @@ enum Sink {
 pub struct Recorder {
     sink: Sink,
     path: std::path::PathBuf,
-    compress: Compress,
     channels: [u16; 6],
     counts: [u64; 6],
     /// The run's start (Unix epoch ns); log_time = start + simulated time.
@@ -175,18 +174,12 @@ impl Recorder {
         let sink = match compress {
             Compress::Inline => Sink::Chunks(Box::new(writer)),
             Compress::AtFinish => {
-                Sink::Spool(
-                    spool::Spool::after(writer).map_err(|source| RecordError::Write {
-                        path: path.display().to_string(),
-                        source,
-                    })?,
-                )
+                Sink::Spool(spool::Spool::after(writer).map_err(write_error(path))?)
             }
         };
         Ok(Self {
             sink,
             path: path.to_owned(),
-            compress,
             channels,
             counts: [0; 6],
             start_epoch_ns,
@@ -207,7 +200,7 @@ impl Recorder {
             Sink::Chunks(writer) => writer.write_to_known_channel(&header, &self.scratch)?,
             Sink::Spool(spool) => spool
                 .push(&header, &self.scratch)
-                .map_err(|source| self.write_failed(source))?,
+                .map_err(write_error(&self.path))?,
         }
         self.counts[index] += 1;
         self.since_clock += 1;
@@ -218,18 +211,11 @@ impl Recorder {
         } {
             match &mut self.sink {
                 Sink::Chunks(writer) => writer.flush()?,
-                Sink::Spool(spool) => spool.flush().map_err(|source| self.write_failed(source))?,
+                Sink::Spool(spool) => spool.flush().map_err(write_error(&self.path))?,
             }
             self.last_chunk = Instant::now();
         }
         Ok(())
-    }
-
-    fn write_failed(&self, source: std::io::Error) -> RecordError {
-        RecordError::Write {
-            path: self.path.display().to_string(),
-            source,
-        }
     }
 
     /// Records a sample of a fixed-layout channel: the CDR header and its raw bytes.
@@ -262,13 +248,10 @@ impl Recorder {
         self.counts
     }
 
-    /// Writes the summary and index records and closes the file (compressing it first with
-    /// [`Compress::AtFinish`]).
+    /// Finishes the file: the crate's summary and index records, or with
+    /// [`Compress::AtFinish`] the closing records and then the rewrite with zstd chunks.
     pub fn finish(self) -> Result<[u64; 6], RecordError> {
-        let failed = |source| RecordError::Write {
-            path: self.path.display().to_string(),
-            source,
-        };
+        let failed = write_error(&self.path);
         match self.sink {
             Sink::Chunks(mut writer) => {
                 writer.finish()?;
@@ -279,12 +262,20 @@ impl Recorder {
                     .into_inner()
                     .map_err(|e| failed(e.into_error()))?;
             }
-            Sink::Spool(spool) => spool.finish().map_err(failed)?,
-        }
-        if self.compress == Compress::AtFinish {
-            compress_finished(&self.path)?;
+            Sink::Spool(spool) => {
+                spool.finish().map_err(failed)?;
+                compress_finished(&self.path)?;
+            }
         }
         Ok(self.counts)
+    }
+}
+
+/// The error of a failed write to the recording at `path`.
+fn write_error(path: &Path) -> impl Fn(std::io::Error) -> RecordError + '_ {
+    move |source| RecordError::Write {
+        path: path.display().to_string(),
+        source,
     }
 }
 

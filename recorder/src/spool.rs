@@ -155,11 +155,10 @@ mod tests {
     fn a_spooled_file_reads_back_with_the_crate_finished_or_cut() {
         let path =
             std::env::temp_dir().join(format!("slipstream-spool-{}.mcap", std::process::id()));
-        let writer = mcap::WriteOptions::new()
+        let mut writer = mcap::WriteOptions::new()
             .use_chunks(false)
             .create(BufWriter::new(File::create(&path).unwrap()))
             .unwrap();
-        let mut writer = writer;
         let schema = writer.add_schema("s", "ros2msg", b"float64 x").unwrap();
         writer
             .add_channel(schema, "/t", "cdr", &BTreeMap::new())
