@@ -416,3 +416,24 @@ fn fuse_trusts_the_network_more_under_heavy_noise() {
         "fuse with the network's σ fixed {without} m, gt {gt} m"
     );
 }
+
+/// Under heavy noise the fit falls with the slip when the wheel spins up on a grippier runway,
+/// and the climb, measured from that fusion, never starts; it is held at the fusion the slip
+/// fell from (docs/estimators.md#holding-a-grip-gain). `wds` at 20× the default noise, noise
+/// seed 78: 6.5 % beyond `gt` without the hold (the two seconds of dry at a slip of 0.085), 2.7 %
+/// with it.
+#[test]
+fn a_grip_gain_is_held_under_heavy_noise() {
+    let distance =
+        |variant, ablate: fn(&mut RunConfig)| noisy_distance("wds", variant, 20.0, 78, ablate);
+    let gt = distance(VariantCode::Gt, |_| ());
+    let with = distance(VariantCode::Fuse, |_| ());
+    let without = distance(VariantCode::Fuse, |c| {
+        c.estimator.fuse.climb.gain_hold_ticks = 0;
+    });
+    assert!(with < 1.03 * gt, "fuse {with} m, gt {gt} m");
+    assert!(
+        without > 1.05 * gt,
+        "fuse without the hold {without} m, gt {gt} m"
+    );
+}

@@ -1,5 +1,5 @@
 use super::{EstimatorInput, OptimalSlipEstimator, RawEstimate};
-use crate::pipeline::MIN_PLAUSIBLE_OPTIMAL_SLIP;
+use crate::pipeline::{MAX_PLAUSIBLE_OPTIMAL_SLIP, MIN_PLAUSIBLE_OPTIMAL_SLIP};
 use slipstream_schemas::VariantCode;
 
 /// `fuse`: two estimators fed the same pairs, their answers weighed by their variances
@@ -30,6 +30,67 @@ pub struct Fused {
     target: f64,
     /// Tick of the last pair whose slip ran away past the fusion ([`Climb`]).
     runaway: Option<u64>,
+    /// What the climb remembers to tell a wheel spinning up.
+    gain: GainWatch,
+}
+
+/// What the [`Climb`] remembers between ticks to tell a wheel spinning up on a grippier
+/// runway, and the grip gain it holds.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct GainWatch {
+    /// The highest recent slip, falling by [`Climb::gain_decay`] a tick (NaN: none yet).
+    recent_slip: f64,
+    /// The fusion when the slip was last at that highest recent slip; NaN where the slip
+    /// then lay more than `below` above it (coming down from an overshoot, not spinning up).
+    recent_fused: f64,
+    /// The gain held: the fusion the climb measures from, and the tick it began.
+    held: Option<(f64, u64)>,
+}
+
+impl GainWatch {
+    const NEW: Self = Self {
+        recent_slip: f64::NAN,
+        recent_fused: f64::NAN,
+        held: None,
+    };
+
+    /// Where the climb measures from at `tick`: the fusion, or the fusion a grip gain is held
+    /// at. A gain is a wheel spinning up: its slip falling by more than `gain_fall` below its
+    /// recent highest, faster than the probe or the PI move it, to more than `below` under
+    /// the fusion of that moment. Not while `calm` is false (after a runaway the slip falls
+    /// too, with the brake released on a runway that lost grip).
+    fn climb_from(&mut self, c: &Climb, tick: u64, slip: f64, fused: f64, calm: bool) -> f64 {
+        let decayed = self.recent_slip - c.gain_decay;
+        // A new highest (or the first slip, or the climb off): remember it and its fusion.
+        if !calm || self.recent_slip.is_nan() || decayed <= slip {
+            self.recent_slip = slip;
+            self.recent_fused = if slip <= fused + c.below {
+                fused
+            } else {
+                f64::NAN
+            };
+        } else {
+            self.recent_slip = decayed;
+        }
+        if let Some((from, since)) = self.held {
+            let from = from.max(fused);
+            if calm && slip < from - c.below && tick - since <= c.gain_hold_ticks {
+                return from;
+            }
+            self.held = None;
+        }
+        let before = self.recent_fused;
+        let spinning_up = self.recent_slip - slip > c.gain_fall && slip < before - c.below;
+        if calm && c.gain_hold_ticks > 0 && spinning_up {
+            let from = before.min(MAX_PLAUSIBLE_OPTIMAL_SLIP);
+            self.held = Some((from, tick));
+            // The next gain is a new fall, from where the slip is now.
+            self.recent_slip = slip;
+            self.recent_fused = f64::NAN;
+            return from.max(fused);
+        }
+        fused
+    }
 }
 
 /// Settings of `fuse`.
@@ -108,8 +169,15 @@ impl NoiseTrust {
 /// `max`) more: on the rising side a set point too high costs a little slip, never the grip.
 /// Not within `hold_ticks` of a runaway — a slip more than `runaway` above the fusion, a wheel
 /// losing grip — since after the guard's release the slip lies under the set point too, on a
-/// runway with less grip, where asking for more would lock the wheel again
-/// (docs/estimators.md#climb).
+/// runway with less grip, where asking for more would lock the wheel again.
+///
+/// The fit itself falls with the slip: the pairs of the spin-up, at a low slip with a rising
+/// friction, mixed with the old surface's, place a peak at the low slip they sit at, most of
+/// all under heavy noise, where the change is seen late. So when the wheel spins up — its slip
+/// falling more than `gain_fall` below its recent highest, which decays by `gain_decay` a tick,
+/// to more than `below` under the fusion it had there — the climb measures from that fusion
+/// (bounded to the plausible range) until the slip is back within `below` of it, for at most
+/// `gain_hold_ticks` (docs/estimators.md#holding-a-grip-gain).
 #[derive(serde::Serialize, Debug, Clone, Copy, PartialEq)]
 pub struct Climb {
     pub sigmas: f64,
@@ -117,6 +185,10 @@ pub struct Climb {
     pub below: f64,
     pub runaway: f64,
     pub hold_ticks: u64,
+    pub gain_fall: f64,
+    pub gain_decay: f64,
+    /// How long a grip gain is held at most (0: not at all).
+    pub gain_hold_ticks: u64,
 }
 
 impl Climb {
@@ -127,6 +199,9 @@ impl Climb {
         below: 0.02,
         runaway: 0.1,
         hold_ticks: 1000,
+        gain_fall: 0.04,
+        gain_decay: 0.00025,
+        gain_hold_ticks: 500,
     };
 
     /// What is wrong with the settings, if anything.
@@ -139,6 +214,11 @@ impl Climb {
             ))
         } else if !(self.max.is_finite() && (0.0..0.5).contains(&self.max)) {
             Some(format!("climb bound {} must be in [0, 0.5)", self.max))
+        } else if !(finite(self.gain_fall) && finite(self.gain_decay)) {
+            Some(format!(
+                "grip-gain fall {} and decay {} a tick must be finite and ≥ 0",
+                self.gain_fall, self.gain_decay
+            ))
         } else {
             None
         }
@@ -201,6 +281,7 @@ impl Fused {
             config,
             target: f64::NAN,
             runaway: None,
+            gain: GainWatch::NEW,
         }
     }
 
@@ -217,8 +298,11 @@ impl Fused {
         let calm = self
             .runaway
             .is_none_or(|t| input.tick.saturating_sub(t) > c.hold_ticks);
-        if calm && fused.sigma.is_finite() && slip < fused.optimal_slip - c.below {
-            (c.sigmas * fused.sigma).min(c.max)
+        let from = self
+            .gain
+            .climb_from(&c, input.tick, slip, fused.optimal_slip, calm);
+        if calm && fused.sigma.is_finite() && slip < from - c.below {
+            from - fused.optimal_slip + (c.sigmas * fused.sigma).min(c.max)
         } else {
             0.0
         }
@@ -320,6 +404,7 @@ impl OptimalSlipEstimator for Fused {
         }
         self.target = f64::NAN;
         self.runaway = None;
+        self.gain = GainWatch::NEW;
     }
 }
 
@@ -414,6 +499,112 @@ mod tests {
             ..p
         };
         assert!(bad.problem().unwrap().contains("period"));
+    }
+
+    /// A part that answers the friction it is given as its optimum, with σ 0.08: a test sets
+    /// the fusion tick by tick.
+    struct Echo;
+
+    impl OptimalSlipEstimator for Echo {
+        fn variant(&self) -> VariantCode {
+            VariantCode::RlsCd
+        }
+        fn estimate(&mut self, input: &EstimatorInput) -> RawEstimate {
+            raw(input.friction, 0.08)
+        }
+        fn reset(&mut self) {}
+    }
+
+    #[test]
+    fn a_wheel_spinning_up_holds_the_climb_at_the_fusion_it_fell_from() {
+        let c = Climb::DEFAULT;
+        let config = FuseConfig {
+            probe: Probe {
+                sigmas: 0.0,
+                ..Probe::DEFAULT
+            },
+            ..FuseConfig::DEFAULT
+        };
+        let mut f = Fused::new(
+            Box::new(Echo),
+            Box::new(Constant(RawEstimate::INVALID)),
+            config,
+        );
+        let climb = (c.sigmas * 0.08).min(c.max);
+        // The slip asked for at `tick` for a slip `slip` and a fusion `fused`.
+        let mut at = |tick: u64, slip: f64, fused: f64| {
+            f.estimate(&EstimatorInput::pair(tick, slip, fused));
+            f.target().unwrap()
+        };
+        // Tracking a fusion of 0.13.
+        for tick in 0..100 {
+            assert_eq!(at(tick, 0.13, 0.13), 0.13);
+        }
+        // The wheel spins up (0.13 to 0.07 in a tick) and the fusion falls with it, to 0.08:
+        // the climb measures from 0.13, for at most `gain_hold_ticks`.
+        for tick in 100..=100 + c.gain_hold_ticks {
+            assert!(
+                (at(tick, 0.07, 0.08) - (0.13 + climb)).abs() < 1e-12,
+                "tick {tick}"
+            );
+        }
+        assert_eq!(at(101 + c.gain_hold_ticks, 0.07, 0.08), 0.08);
+        // Back at the fusion, a fall that ends within `below` of the slip: the hold ends
+        // where the slip is back within `below` of 0.13.
+        for tick in 700..800 {
+            at(tick, 0.13, 0.13);
+        }
+        assert!((at(800, 0.07, 0.08) - (0.13 + climb)).abs() < 1e-12);
+        assert_eq!(at(801, 0.115, 0.08), 0.08);
+        // A slip that falls no faster than the recent highest decays (a probe, the PI): no
+        // hold, however far it goes.
+        for tick in 900..1000 {
+            at(tick, 0.13, 0.13);
+        }
+        let mut slip = 0.13;
+        for tick in 1000..1300 {
+            slip -= 0.9 * c.gain_decay;
+            let target = at(tick, slip, slip + 0.01);
+            assert!(
+                (target - (slip + 0.01)).abs() < 1e-12,
+                "tick {tick}: {target}"
+            );
+        }
+        // Coming down from an overshoot above the fusion (not far enough to be a runaway):
+        // no hold either.
+        at(1300, 0.2, 0.13);
+        assert_eq!(at(1301, 0.07, 0.08), 0.08);
+        // Not within `hold_ticks` of a runaway: the brake released on a runway that lost grip.
+        for tick in 1400..1500 {
+            at(tick, 0.13, 0.13);
+        }
+        at(1500, 0.13 + 2.0 * c.runaway, 0.13);
+        at(1501, 0.13, 0.13);
+        assert_eq!(at(1502, 0.07, 0.08), 0.08);
+        // Without the hold, the climb measures from the fusion itself.
+        let mut plain = Fused::new(
+            Box::new(Echo),
+            Box::new(Constant(RawEstimate::INVALID)),
+            FuseConfig {
+                climb: Climb {
+                    gain_hold_ticks: 0,
+                    ..c
+                },
+                ..config
+            },
+        );
+        for tick in 0..100 {
+            plain.estimate(&EstimatorInput::pair(tick, 0.13, 0.13));
+        }
+        plain.estimate(&EstimatorInput::pair(100, 0.07, 0.08));
+        assert_eq!(plain.target(), Some(0.08));
+        assert!(Climb {
+            gain_fall: f64::NAN,
+            ..c
+        }
+        .problem()
+        .unwrap()
+        .contains("grip-gain"));
     }
 
     /// A part that answers the same every tick.
