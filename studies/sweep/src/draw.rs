@@ -41,17 +41,22 @@ impl Spec {
     /// Run `run`'s scenario. The same (spec, run) always gives the same text.
     pub fn draw(&self, run: u64) -> Drawn {
         match &self.draw {
-            Draw::Suite { scenarios } => {
-                let n = scenarios.len() as u64;
+            Draw::Suite {
+                scenarios,
+                noise_scales,
+            } => {
+                let (n, m) = (scenarios.len() as u64, noise_scales.len() as u64);
                 let name = &scenarios[(run % n) as usize];
-                let seed = self.seed + run / n;
+                let scale = noise_scales[((run / n) % m) as usize];
+                let seed = self.seed + run / (n * m);
                 let text = slipstream_scenarios::builtin(name)
-                    .map(|s| with_seed(&s.text, seed))
+                    .map(|s| with_noise_scale(&with_seed(&s.text, seed), scale))
                     .unwrap_or_default();
-                Drawn {
-                    text,
-                    tags: vec![name.clone()],
+                let mut tags = vec![name.clone()];
+                if m > 1 {
+                    tags.push(format!("noise-{scale}x"));
                 }
+                Drawn { text, tags }
             }
             Draw::Random(draw) => {
                 let mut rng = StdRng::seed_from_u64(mix(mix(self.seed) ^ run));
@@ -88,6 +93,30 @@ fn with_seed(text: &str, seed: u64) -> String {
         {
             let _ = writeln!(out, "seed = {seed}");
         }
+    }
+    out
+}
+
+/// The scenario text with both sensor σ of its `[noise]` table multiplied by `scale` (the
+/// text as it is for a scale of 1).
+fn with_noise_scale(text: &str, scale: f64) -> String {
+    if scale == 1.0 {
+        return text.to_owned();
+    }
+    let mut out = String::new();
+    let mut in_noise = false;
+    for line in text.lines() {
+        let trimmed = line.trim_start();
+        if trimmed.starts_with('[') {
+            in_noise = trimmed.trim_end() == "[noise]";
+        }
+        let scaled = line.split_once('=').and_then(|(key, value)| {
+            let key = key.trim();
+            let sigma = matches!(key, "speed_sigma_mps" | "wheel_speed_sigma_radps");
+            let value: f64 = value.trim().parse().ok()?;
+            (in_noise && sigma).then(|| format!("{key} = {:?}", value * scale))
+        });
+        let _ = writeln!(out, "{}", scaled.as_deref().unwrap_or(line));
     }
     out
 }
@@ -280,5 +309,41 @@ mod tests {
         assert_eq!(first.name, again.name);
         assert_eq!(again.seed, first.seed + 1);
         assert_eq!(first.name, slipstream_scenarios::SUITE[0]);
+    }
+
+    #[test]
+    fn a_suite_draw_runs_each_scenario_at_each_noise_scale_then_with_a_new_seed() {
+        let text = "name = \"x\"\nestimators = [\"rls\"]\nruns = 12\nseed = 5\n[suite]\nscenarios = [\"d\", \"wds\"]\nnoise_scales = [1, 20]\n";
+        let spec = Spec::parse("x.toml", text).unwrap();
+        let drawn: Vec<_> = (0..8).map(|i| spec.draw(i)).collect();
+        let parsed: Vec<_> = drawn
+            .iter()
+            .map(|d| slipstream_scenarios::parse("x", &d.text).unwrap())
+            .collect();
+        let names: Vec<_> = parsed.iter().map(|s| s.name.as_str()).collect();
+        assert_eq!(names, ["d", "wds", "d", "wds", "d", "wds", "d", "wds"]);
+        let seeds: Vec<_> = parsed.iter().map(|s| s.seed).collect();
+        assert_eq!(seeds, [5, 5, 5, 5, 6, 6, 6, 6]);
+        let builtin =
+            slipstream_scenarios::parse("d", &slipstream_scenarios::builtin("d").unwrap().text)
+                .unwrap();
+        let sigma = |s: &slipstream_scenarios::Scenario| {
+            (s.noise.speed_sigma_mps, s.noise.wheel_speed_sigma_radps)
+        };
+        assert_eq!(sigma(&parsed[0]), sigma(&builtin));
+        let base = builtin.noise.speed_sigma_mps;
+        assert_eq!(
+            sigma(&parsed[2]),
+            (base * 20.0, builtin.noise.wheel_speed_sigma_radps * 20.0)
+        );
+        assert_eq!(drawn[0].tags, ["d", "noise-1x"]);
+        assert_eq!(drawn[3].tags, ["wds", "noise-20x"]);
+        // Only the noise changes: the rest of the scenario is the suite's.
+        assert_eq!(parsed[2].runway, builtin.runway);
+        for bad in ["[]", "[-1]", "[1, 1000]"] {
+            let text = text.replace("[1, 20]", bad);
+            let e = Spec::parse("x.toml", &text).unwrap_err().to_string();
+            assert!(e.contains("noise_scales"), "{bad}: {e}");
+        }
     }
 }

@@ -86,6 +86,8 @@ pub struct EstimatorStats {
     pub median_ci: Interval,
     pub p95: f64,
     pub worst: f64,
+    /// Runs that stopped within 3 % of `gt`'s distance (ratio ≤ 1.03).
+    pub within_3_percent: usize,
     /// Share of the runs it stops shorter than `rls` / `fixed` on (where those ran).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub beats_rls: Option<f64>,
@@ -223,6 +225,7 @@ fn stats(estimator: &str, by_run: &BTreeMap<u64, Vec<&Row>>) -> EstimatorStats {
         median_ci: bootstrap(&ratios, median),
         p95: quantile(&sorted, 0.95),
         worst: sorted.last().copied().unwrap_or(f64::NAN),
+        within_3_percent: sorted.iter().filter(|&&r| r <= 1.03).count(),
         beats_rls: share(vs_rls),
         beats_fixed: share(vs_fixed),
         wheel_locks: locks,
@@ -360,6 +363,7 @@ fn table(stats: &[EstimatorStats]) -> String {
         ("median [95 % CI]", Right),
         ("p95", Right),
         ("worst", Right),
+        ("within 3 %", Right),
         ("beats rls", Right),
         ("beats fixed", Right),
         ("locks (gt avoids)", Right),
@@ -384,6 +388,7 @@ fn table(stats: &[EstimatorStats]) -> String {
             ),
             format!("{:.4}", s.p95),
             format!("{:.4}", s.worst),
+            s.within_3_percent.to_string(),
             pct(s.beats_rls),
             pct(s.beats_fixed),
             format!("{} ({})", s.wheel_locks, s.locks_gt_avoids),

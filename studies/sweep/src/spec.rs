@@ -37,6 +37,8 @@ fn one() -> u64 {
 struct RawSuite {
     /// Scenarios of the suite (all by default).
     scenarios: Option<Vec<Spanned<String>>>,
+    /// Multiples of each scenario's sensor noise to run it at (`[1]` by default).
+    noise_scales: Option<Spanned<Vec<f64>>>,
 }
 
 #[derive(Deserialize)]
@@ -120,9 +122,13 @@ struct RawPacejka {
 /// How each run's scenario is drawn.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Draw {
-    /// The suite's scenarios in turn, each with a new sensor-noise seed: run `i` is scenario
-    /// `i mod n` with seed `seed + i / n`.
-    Suite { scenarios: Vec<String> },
+    /// The suite's scenarios in turn at each noise scale in turn, each with a new sensor-noise
+    /// seed: run `i` is scenario `i mod n` at scale `(i / n) mod m` with seed `seed + i / (n m)`
+    /// (docs/sweeps.md#suite-draws).
+    Suite {
+        scenarios: Vec<String>,
+        noise_scales: Vec<f64>,
+    },
     /// Random runways.
     Random(Box<RandomDraw>),
 }
@@ -247,7 +253,23 @@ fn suite_draw(src: &Source<'_>, raw: &RawSuite) -> Result<Draw, ScenarioError> {
     if scenarios.is_empty() {
         return Err(src.error(0..0, Some("suite.scenarios"), "name at least one scenario"));
     }
-    Ok(Draw::Suite { scenarios })
+    let noise_scales = match &raw.noise_scales {
+        None => vec![1.0],
+        Some(scales) => {
+            let valid = |x: &f64| x.is_finite() && (0.0..=100.0).contains(x);
+            if scales.get_ref().is_empty() || !scales.get_ref().iter().all(valid) {
+                return Err(src.at(
+                    scales,
+                    "noise_scales must list at least one multiple of the scenario's noise, each in [0, 100]",
+                ));
+            }
+            scales.get_ref().clone()
+        }
+    };
+    Ok(Draw::Suite {
+        scenarios,
+        noise_scales,
+    })
 }
 
 /// A `[low, high]` range with `low ≤ high`, both finite and within `bounds`.
