@@ -93,7 +93,7 @@ impl Estimator {
         let mut estimate = output(
             measurement,
             &pair,
-            (raw, self.core.target()),
+            (raw, self.core.target(), self.core.target_step()),
             &mut self.filters,
             self.core.variant(),
         );
@@ -171,12 +171,12 @@ fn bounded_and_filtered(
 }
 
 /// The estimate sample of tick k from a variant's raw answer and target, through the output
-/// filters.
+/// filters, and the target's step after its filter (bounded with it).
 #[inline]
 fn output(
     measurement: &Measurement,
     pair: &SlipFriction,
-    (raw, target): (RawEstimate, Option<f64>),
+    (raw, target, step): (RawEstimate, Option<f64>, f64),
     filters: &mut Filters,
     variant: VariantCode,
 ) -> Estimate {
@@ -188,7 +188,14 @@ fn output(
             let valid = raw.valid && target.is_finite();
             let (slip, bounded) =
                 bounded_and_filtered(target, valid, reference, &mut filters.target);
-            (if valid { slip } else { f64::NAN }, bounded)
+            let stepped = slip + step;
+            let over = !reference && stepped > MAX_PLAUSIBLE_OPTIMAL_SLIP;
+            let slip = if over {
+                MAX_PLAUSIBLE_OPTIMAL_SLIP
+            } else {
+                stepped
+            };
+            (if valid { slip } else { f64::NAN }, bounded || over)
         }
         None => (optimal_slip, false),
     };
@@ -338,17 +345,17 @@ impl Bank {
         for (member, out) in self.members.iter_mut().zip(out) {
             let pair = &self.inverse[member.inverse].2;
             // After this tick's estimate, as `Estimator::step` does.
-            let target = match &member.source {
+            let (target, step) = match &member.source {
                 Source::Own(core) => {
                     member.filters.follow_noise(core.noise_factor());
-                    core.target()
+                    (core.target(), core.target_step())
                 }
-                _ => None,
+                _ => (None, 0.0),
             };
             *out = output(
                 measurement,
                 pair,
-                (member.raw, target),
+                (member.raw, target, step),
                 &mut member.filters,
                 member.variant,
             );
@@ -415,7 +422,7 @@ mod tests {
         output(
             &Measurement::default(),
             &pair,
-            (raw, None),
+            (raw, None, 0.0),
             &mut Filters::new(None),
             variant,
         )
@@ -439,6 +446,10 @@ mod tests {
     }
 
     fn with_target(target: f64, filters: &mut Filters) -> Estimate {
+        stepped(target, 0.0, filters)
+    }
+
+    fn stepped(target: f64, step: f64, filters: &mut Filters) -> Estimate {
         let pair = SlipFriction {
             slip: 0.1,
             friction: 0.5,
@@ -452,7 +463,7 @@ mod tests {
         output(
             &Measurement::default(),
             &pair,
-            (raw, Some(target)),
+            (raw, Some(target), step),
             filters,
             VariantCode::Fuse,
         )
@@ -483,5 +494,27 @@ mod tests {
             "{next:?}"
         );
         assert_eq!(next.implausible, 0);
+    }
+
+    #[test]
+    fn a_target_step_skips_the_filter_and_is_bounded() {
+        // The step lands whole on the tick it comes, on top of the filtered target.
+        let mut filters = Filters::new(Some(OutputFilter::new(0.15, 1.0, 0.001)));
+        assert_eq!(stepped(0.2, 0.0, &mut filters).target_slip, 0.2);
+        let alpha = 1.0 - (-0.001f64 / 0.15).exp();
+        let e = stepped(0.3, 0.05, &mut filters);
+        assert!((e.target_slip - (0.2 + alpha * 0.1 + 0.05)).abs() < 1e-15);
+        assert_eq!((e.optimal_slip, e.implausible), (0.12, 0));
+        // And leaves the filter's state alone: gone the next tick.
+        let e = stepped(0.3, 0.0, &mut filters);
+        assert!((e.target_slip - (0.2 + alpha * 0.1 * (2.0 - alpha))).abs() < 1e-15);
+        // A step past the plausible range is bounded and flagged.
+        let e = stepped(0.58, 0.05, &mut Filters::new(None));
+        assert_eq!(
+            (e.target_slip, e.implausible),
+            (MAX_PLAUSIBLE_OPTIMAL_SLIP, 1)
+        );
+        // No step on an invalid target.
+        assert!(stepped(f64::NAN, 0.05, &mut filters).target_slip.is_nan());
     }
 }

@@ -16,7 +16,8 @@ use slipstream_schemas::VariantCode;
 /// moves far enough to learn better. The fusion therefore asks the controller to hold its
 /// fusion plus a small [`Probe`], a dither sized by its σ, so that an unsure estimate keeps
 /// exciting the fit, and plus a [`Climb`] while the slip lies far below it
-/// ([`OptimalSlipEstimator::target`]).
+/// ([`OptimalSlipEstimator::target`]; the climb after the output filter,
+/// [`OptimalSlipEstimator::target_step`]).
 ///
 /// What it answers as λ̂* is its best guess, not that target: the probe left out, and where
 /// the fit has no interior peak (`rls-cd`'s σ NaN: its curve still rising, or falling, at the
@@ -26,8 +27,12 @@ use slipstream_schemas::VariantCode;
 pub struct Fused {
     parts: [Box<dyn OptimalSlipEstimator>; 2],
     config: FuseConfig,
-    /// The slip asked of the controller at the last estimate (NaN: none).
+    /// The slip asked of the controller at the last estimate before its climb (NaN: none).
     target: f64,
+    /// The climb of the last estimate, added after the output filter.
+    climb: f64,
+    /// The first tick of the slip's present stay far below the fusion (None: not below).
+    below_since: Option<u64>,
     /// Tick of the last pair whose slip ran away past the fusion ([`Climb`]).
     runaway: Option<u64>,
     /// What the climb remembers to tell a wheel spinning up.
@@ -165,8 +170,12 @@ impl NoiseTrust {
 /// below the set point, and every pair the fit then sees lies on the rising side of the new
 /// curve: the fit is unsure and keeps the old, low optimum, and the PI raises the torque only
 /// as fast as its error allows (`sds`: the second after the snow gives way to dry). While the
-/// measured slip lies more than `below` under the fusion, `fuse` asks for min(`sigmas` · σ,
-/// `max`) more: on the rising side a set point too high costs a little slip, never the grip.
+/// measured slip has lain more than `below` under the fusion for `below_ticks` ticks, `fuse`
+/// asks for min(`sigmas` · σ, `max`) more: on the rising side a set point too high costs a
+/// little slip, never the grip. The climb is added after the output filter, whose lag (up to
+/// 0.45 s under heavy noise) would hold back the spin-up it is there to speed and its end
+/// after a runaway; the `below_ticks` wait keeps a dip of sensor noise, which the filter used
+/// to average away, from switching it on and off (docs/estimators.md#climb).
 /// Not within `hold_ticks` of a runaway — a slip more than `runaway` above the fusion, a wheel
 /// losing grip — since after the guard's release the slip lies under the set point too, on a
 /// runway with less grip, where asking for more would lock the wheel again.
@@ -189,6 +198,8 @@ pub struct Climb {
     pub gain_decay: f64,
     /// How long a grip gain is held at most (0: not at all).
     pub gain_hold_ticks: u64,
+    /// How long the slip must have lain far below before the climb starts (0: at once).
+    pub below_ticks: u64,
 }
 
 impl Climb {
@@ -202,6 +213,7 @@ impl Climb {
         gain_fall: 0.04,
         gain_decay: 0.00025,
         gain_hold_ticks: 500,
+        below_ticks: 20,
     };
 
     /// What is wrong with the settings, if anything.
@@ -280,6 +292,8 @@ impl Fused {
             parts: [first, second],
             config,
             target: f64::NAN,
+            climb: 0.0,
+            below_since: None,
             runaway: None,
             gain: GainWatch::NEW,
         }
@@ -301,7 +315,12 @@ impl Fused {
         let from = self
             .gain
             .climb_from(&c, input.tick, slip, fused.optimal_slip, calm);
-        if calm && fused.sigma.is_finite() && slip < from - c.below {
+        if !(calm && fused.sigma.is_finite() && slip < from - c.below) {
+            self.below_since = None;
+            return 0.0;
+        }
+        let since = *self.below_since.get_or_insert(input.tick);
+        if input.tick.saturating_sub(since) >= c.below_ticks {
             from - fused.optimal_slip + (c.sigmas * fused.sigma).min(c.max)
         } else {
             0.0
@@ -378,9 +397,9 @@ impl OptimalSlipEstimator for Fused {
             b.sigma = sigma / self.config.trust.divisor(first.noise_factor());
         }
         let fused = fuse(a, b);
-        let climb = self.climb(input, &fused);
+        self.climb = self.climb(input, &fused);
         self.target = if fused.valid {
-            fused.optimal_slip + climb + self.config.probe.offset(input.tick, fused.sigma)
+            fused.optimal_slip + self.config.probe.offset(input.tick, fused.sigma)
         } else {
             f64::NAN
         };
@@ -389,6 +408,10 @@ impl OptimalSlipEstimator for Fused {
 
     fn target(&self) -> Option<f64> {
         Some(self.target)
+    }
+
+    fn target_step(&self) -> f64 {
+        self.climb
     }
 
     /// The noisier of its parts' (its `rls-cd` part measures it).
@@ -403,6 +426,8 @@ impl OptimalSlipEstimator for Fused {
             part.reset();
         }
         self.target = f64::NAN;
+        self.climb = 0.0;
+        self.below_since = None;
         self.runaway = None;
         self.gain = GainWatch::NEW;
     }
@@ -531,18 +556,24 @@ mod tests {
             config,
         );
         let climb = (c.sigmas * 0.08).min(c.max);
-        // The slip asked for at `tick` for a slip `slip` and a fusion `fused`.
+        // The slip asked for at `tick` for a slip `slip` and a fusion `fused`: the target and
+        // the climb added to it after the output filter.
         let mut at = |tick: u64, slip: f64, fused: f64| {
             f.estimate(&EstimatorInput::pair(tick, slip, fused));
-            f.target().unwrap()
+            f.target().unwrap() + f.target_step()
         };
         // Tracking a fusion of 0.13.
         for tick in 0..100 {
             assert_eq!(at(tick, 0.13, 0.13), 0.13);
         }
         // The wheel spins up (0.13 to 0.07 in a tick) and the fusion falls with it, to 0.08:
-        // the climb measures from 0.13, for at most `gain_hold_ticks`.
-        for tick in 100..=100 + c.gain_hold_ticks {
+        // after `below_ticks` the climb measures from 0.13, up to `gain_hold_ticks` after the
+        // fall.
+        let start = 100 + c.below_ticks;
+        for tick in 100..start {
+            assert_eq!(at(tick, 0.07, 0.08), 0.08, "tick {tick}");
+        }
+        for tick in start..=100 + c.gain_hold_ticks {
             assert!(
                 (at(tick, 0.07, 0.08) - (0.13 + climb)).abs() < 1e-12,
                 "tick {tick}"
@@ -554,8 +585,11 @@ mod tests {
         for tick in 700..800 {
             at(tick, 0.13, 0.13);
         }
-        assert!((at(800, 0.07, 0.08) - (0.13 + climb)).abs() < 1e-12);
-        assert_eq!(at(801, 0.115, 0.08), 0.08);
+        for tick in 800..800 + c.below_ticks {
+            at(tick, 0.07, 0.08);
+        }
+        assert!((at(800 + c.below_ticks, 0.07, 0.08) - (0.13 + climb)).abs() < 1e-12);
+        assert_eq!(at(801 + c.below_ticks, 0.115, 0.08), 0.08);
         // A slip that falls no faster than the recent highest decays (a probe, the PI): no
         // hold, however far it goes.
         for tick in 900..1000 {
@@ -573,14 +607,18 @@ mod tests {
         // Coming down from an overshoot above the fusion (not far enough to be a runaway):
         // no hold either.
         at(1300, 0.2, 0.13);
-        assert_eq!(at(1301, 0.07, 0.08), 0.08);
+        for tick in 1301..1400 {
+            assert_eq!(at(tick, 0.07, 0.08), 0.08, "tick {tick}");
+        }
         // Not within `hold_ticks` of a runaway: the brake released on a runway that lost grip.
         for tick in 1400..1500 {
             at(tick, 0.13, 0.13);
         }
         at(1500, 0.13 + 2.0 * c.runaway, 0.13);
         at(1501, 0.13, 0.13);
-        assert_eq!(at(1502, 0.07, 0.08), 0.08);
+        for tick in 1502..1600 {
+            assert_eq!(at(tick, 0.07, 0.08), 0.08, "tick {tick}");
+        }
         // Without the hold, the climb measures from the fusion itself.
         let mut plain = Fused::new(
             Box::new(Echo),
@@ -596,8 +634,11 @@ mod tests {
         for tick in 0..100 {
             plain.estimate(&EstimatorInput::pair(tick, 0.13, 0.13));
         }
-        plain.estimate(&EstimatorInput::pair(100, 0.07, 0.08));
-        assert_eq!(plain.target(), Some(0.08));
+        for tick in 100..=100 + c.below_ticks {
+            plain.estimate(&EstimatorInput::pair(tick, 0.07, 0.08));
+            assert_eq!(plain.target(), Some(0.08));
+            assert_eq!(plain.target_step(), 0.0);
+        }
         assert!(Climb {
             gain_fall: f64::NAN,
             ..c
@@ -658,19 +699,31 @@ mod tests {
             Box::new(Constant(network)),
             FuseConfig::DEFAULT,
         );
-        // Ticks that are whole probe periods, where the probe is 0.
-        let at = |f: &mut Fused, tick: u64, slip: f64| {
-            f.estimate(&EstimatorInput::pair(tick, slip, 0.5));
-            f.target().unwrap() - expected.optimal_slip
-        };
         let c = Climb::DEFAULT;
+        // The climb after a slip `slip` from `tick - below_ticks` to `tick`; the target, at
+        // ticks that are whole probe periods (the probe 0), is the fusion without it.
+        let at = |f: &mut Fused, tick: u64, slip: f64| {
+            for t in tick - c.below_ticks..=tick {
+                f.estimate(&EstimatorInput::pair(t, slip, 0.5));
+            }
+            assert!((f.target().unwrap() - expected.optimal_slip).abs() < 1e-12);
+            f.target_step()
+        };
         let climb = (c.sigmas * expected.sigma).min(c.max);
         assert!(climb > 0.0);
         // At the set point, and a little under it: nothing.
-        assert!((at(&mut f, 0, expected.optimal_slip)).abs() < 1e-12);
-        assert!((at(&mut f, 500, expected.optimal_slip - 0.5 * c.below)).abs() < 1e-12);
-        // Far under it: the climb.
-        assert!((at(&mut f, 1000, 0.01) - climb).abs() < 1e-12);
+        assert!((at(&mut f, 500, expected.optimal_slip)).abs() < 1e-12);
+        assert!((at(&mut f, 1000, expected.optimal_slip - 0.5 * c.below)).abs() < 1e-12);
+        // Far under it: the climb, once the slip has lain there `below_ticks` ticks, and not
+        // for a dip of one tick less.
+        f.estimate(&EstimatorInput::pair(1100, expected.optimal_slip, 0.5));
+        for t in 1101..1101 + c.below_ticks {
+            f.estimate(&EstimatorInput::pair(t, 0.01, 0.5));
+            assert_eq!(f.target_step(), 0.0, "tick {t}");
+        }
+        f.estimate(&EstimatorInput::pair(1101 + c.below_ticks, 0.01, 0.5));
+        assert!((f.target_step() - climb).abs() < 1e-12);
+        assert!((at(&mut f, 1250, 0.01) - climb).abs() < 1e-12);
         // A wheel running away past the fusion, then under it again: held off for a while.
         assert!((at(&mut f, 1500, expected.optimal_slip + 2.0 * c.runaway)).abs() < 1e-12);
         assert!((at(&mut f, 2000, 0.01)).abs() < 1e-12);

@@ -84,6 +84,12 @@ pub trait OptimalSlipEstimator: Send {
         None
     }
 
+    /// A step added to the target after its output filter: a deliberate move the filter,
+    /// there to average noise, must not delay (`fuse`'s climb). 0 for every other variant.
+    fn target_step(&self) -> f64 {
+        0.0
+    }
+
     /// Whether the last `estimate` asks the controller to release the brake now (only the
     /// `oracle` reference does).
     fn release_requested(&self) -> bool {
