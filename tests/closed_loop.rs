@@ -376,18 +376,9 @@ fn the_climb_finds_the_grip_after_snow_gives_way_to_dry() {
     );
 }
 
-/// `gt`'s and `fuse`'s stopping distances on `scenario` at 20× the default noise, noise seed 3,
-/// and `fuse`'s with one of its settings taken away by `ablate`.
-fn at_twenty_times_the_noise(scenario: &str, ablate: fn(&mut RunConfig)) -> [f64; 3] {
-    at_twenty_times_the_noise_seed(scenario, 3, ablate)
-}
-
-/// As [`at_twenty_times_the_noise`], with noise seed `seed`.
-fn at_twenty_times_the_noise_seed(
-    scenario: &str,
-    seed: u64,
-    ablate: fn(&mut RunConfig),
-) -> [f64; 3] {
+/// `gt`'s and `fuse`'s stopping distances on `scenario` at 20× the default noise, noise seed
+/// `seed`, and `fuse`'s with one of its settings taken away by `ablate`.
+fn at_twenty_times_the_noise(scenario: &str, seed: u64, ablate: fn(&mut RunConfig)) -> [f64; 3] {
     [
         noisy_distance(scenario, VariantCode::Gt, 20.0, seed, |_| ()),
         noisy_distance(scenario, VariantCode::Fuse, 20.0, seed, |_| ()),
@@ -400,7 +391,7 @@ fn at_twenty_times_the_noise_seed(
 /// with τ fixed at 10 ms, 2.5 % with it stretched.
 #[test]
 fn the_noise_stretch_holds_fuse_near_gt_under_heavy_noise() {
-    let [gt, with, without] = at_twenty_times_the_noise("sds", |c| {
+    let [gt, with, without] = at_twenty_times_the_noise("sds", 3, |c| {
         c.estimator.inverse_model.noise_stretch = None;
     });
     assert!(with < 1.03 * gt, "fuse {with} m, gt {gt} m");
@@ -418,7 +409,7 @@ fn the_noise_stretch_holds_fuse_near_gt_under_heavy_noise() {
 /// go from 19 to 12 of 100.)
 #[test]
 fn fuse_trusts_the_network_more_under_heavy_noise() {
-    let [gt, with, without] = at_twenty_times_the_noise_seed("wds", 8, |c| {
+    let [gt, with, without] = at_twenty_times_the_noise("wds", 8, |c| {
         c.estimator.fuse.trust.power = 0.0;
     });
     assert!(with < 1.03 * gt, "fuse {with} m, gt {gt} m");
@@ -435,11 +426,7 @@ fn fuse_trusts_the_network_more_under_heavy_noise() {
 /// with it.
 #[test]
 fn a_grip_gain_is_held_under_heavy_noise() {
-    let distance =
-        |variant, ablate: fn(&mut RunConfig)| noisy_distance("wds", variant, 20.0, 78, ablate);
-    let gt = distance(VariantCode::Gt, |_| ());
-    let with = distance(VariantCode::Fuse, |_| ());
-    let without = distance(VariantCode::Fuse, |c| {
+    let [gt, with, without] = at_twenty_times_the_noise("wds", 78, |c| {
         c.estimator.fuse.climb.gain_hold_ticks = 0;
     });
     assert!(with < 1.03 * gt, "fuse {with} m, gt {gt} m");
