@@ -3,6 +3,7 @@
 use anyhow::{anyhow, Result};
 use plotters::coord::CoordTranslate;
 use plotters::prelude::*;
+use plotters::style::text_anchor::{HPos, Pos, VPos};
 use slipstream_schemas::{Estimate, VariantCode};
 use std::path::Path;
 
@@ -245,15 +246,19 @@ fn draw_sigmas(area: &Area<'_>, t_end: f64, lines: &[Line<'_>]) -> Result<()> {
 }
 
 /// Cumulative distributions, one line per series: the share of values ≤ x (an empirical CDF),
-/// for distributions such as a sweep's stop-distance ratios.
+/// for distributions such as a sweep's stop-distance ratios. With `zoom` = Some(z) and values
+/// beyond z, a second panel beside the whole range shows the values up to z: a few long tails
+/// stretch the axis so far that the lines near 1 all but merge.
 pub fn cumulative(
     path: &Path,
     title: &str,
     x_desc: &str,
     series: &[(&str, Vec<f64>)],
+    zoom: Option<f64>,
 ) -> Result<()> {
-    let root = SVGBackend::new(path, (1100, 620)).into_drawing_area();
+    let root = SVGBackend::new(path, (1300, 620)).into_drawing_area();
     root.fill(&WHITE).map_err(plot_error)?;
+    let root = root.titled(title, ("sans-serif", 22)).map_err(plot_error)?;
     let lo = finite_values(series).fold(f64::INFINITY, f64::min);
     let hi = finite_values(series).fold(f64::NEG_INFINITY, f64::max);
     let (lo, hi) = if lo.is_finite() && hi > lo {
@@ -261,9 +266,32 @@ pub fn cumulative(
     } else {
         (0.99, 1.01)
     };
+    match zoom.filter(|&z| z > lo && z < hi) {
+        Some(z) => {
+            let (whole, near) = root.split_horizontally(560);
+            cdf_panel(&whole, "all runs", x_desc, (lo, hi), series, false)?;
+            let caption = format!("ratios up to {z}");
+            cdf_panel(&near, &caption, x_desc, (lo, z), series, true)?;
+        }
+        None => cdf_panel(&root, "", x_desc, (lo, hi), series, true)?,
+    }
+    root.present().map_err(plot_error)?;
+    Ok(())
+}
+
+/// One panel of [`cumulative`]: the lines over x in `range` (padded by 2 %), with the legend if
+/// `legend_here`. A line leaves the panel at its edge where its values go beyond the range.
+fn cdf_panel(
+    area: &Area<'_>,
+    caption: &str,
+    x_desc: &str,
+    (lo, hi): (f64, f64),
+    series: &[(&str, Vec<f64>)],
+    legend_here: bool,
+) -> Result<()> {
     let pad = 0.02 * (hi - lo);
-    let mut chart = ChartBuilder::on(&root)
-        .caption(title, ("sans-serif", 22))
+    let mut chart = ChartBuilder::on(area)
+        .caption(caption, ("sans-serif", 16))
         .margin(12)
         .x_label_area_size(36)
         .y_label_area_size(56)
@@ -287,15 +315,19 @@ pub fn cumulative(
             .step_by(step)
             .map(|(k, x)| (*x, (k + 1) as f64 / n))
             .collect();
+        // Up to the first point past the panel's edge, where the line leaves it.
+        let inside = points.partition_point(|(x, _)| *x <= hi + pad);
+        let points = &points[..(inside + 1).min(points.len())];
         let c = colour(name, i);
         chart
-            .draw_series(LineSeries::new(points, c.stroke_width(2)))
+            .draw_series(LineSeries::new(points.iter().copied(), c.stroke_width(2)))
             .map_err(plot_error)?
             .label(*name)
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2)));
     }
-    legend(&mut chart, SeriesLabelPosition::LowerRight)?;
-    root.present().map_err(plot_error)?;
+    if legend_here {
+        legend(&mut chart, SeriesLabelPosition::LowerRight)?;
+    }
     Ok(())
 }
 
@@ -320,44 +352,83 @@ pub fn grouped_bars(
         .y_label_area_size(64)
         .build_cartesian_2d(0.0..groups.len() as f64, y_min..y_max)
         .map_err(plot_error)?;
-    let labels = groups.to_vec();
-    chart
-        .configure_mesh()
-        .disable_x_mesh()
-        .light_line_style(WHITE)
-        .x_labels(groups.len() * 2 + 1)
-        .x_label_formatter(&move |x| {
-            let i = x.floor() as usize;
-            if (x - i as f64 - 0.5).abs() < 1e-6 {
-                labels.get(i).cloned().unwrap_or_default()
-            } else {
-                String::new()
-            }
-        })
-        .y_desc(y_desc)
-        .draw()
-        .map_err(plot_error)?;
+    // Counts (every value whole) are labelled as counts: 120, not 120.0.
+    let counts = finite_values(series).all(|v| v.fract() == 0.0);
+    bar_axes(&mut chart, groups, y_desc, counts)?;
     let width = 0.8 / n as f64;
+    // A count of 1 or 2 is a sliver of a bar: its number says it.
+    let count_font = ("sans-serif", 11).into_font().color(&BLACK);
+    let count_font = count_font.pos(Pos::new(HPos::Center, VPos::Bottom));
     for (j, (name, values)) in series.iter().enumerate() {
         let c = colour(name, j);
+        // Each finite value's bar: its left edge and height.
+        let bars: Vec<(f64, f64)> = values
+            .iter()
+            .enumerate()
+            .filter(|(_, v)| v.is_finite())
+            .map(|(i, v)| (i as f64 + 0.1 + j as f64 * width, *v))
+            .collect();
         chart
             .draw_series(
-                values
-                    .iter()
-                    .enumerate()
-                    .filter(|(_, v)| v.is_finite())
-                    .map(|(i, v)| {
-                        let x0 = i as f64 + 0.1 + j as f64 * width;
-                        Rectangle::new([(x0, 0.0), (x0 + width * 0.92, *v)], c.filled())
-                    }),
+                bars.iter().map(|&(x0, v)| {
+                    Rectangle::new([(x0, 0.0), (x0 + width * 0.92, v)], c.filled())
+                }),
             )
             .map_err(plot_error)?
             .label(*name)
             .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 14, y + 5)], c.filled()));
+        if counts {
+            chart
+                .draw_series(bars.iter().map(|&(x0, v)| {
+                    Text::new(
+                        format!("{v:.0}"),
+                        (x0 + width * 0.46, v),
+                        count_font.clone(),
+                    )
+                }))
+                .map_err(plot_error)?;
+        }
     }
     legend(&mut chart, SeriesLabelPosition::UpperLeft)?;
     root.present().map_err(plot_error)?;
     Ok(())
+}
+
+type BarChart<'a> = ChartContext<
+    'a,
+    SVGBackend<'a>,
+    Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
+>;
+
+/// The axes of [`grouped_bars`]: a group's name under its middle, and for `counts` whole
+/// numbers only on the y axis (120, not 120.0, and no 0.5).
+fn bar_axes(chart: &mut BarChart<'_>, groups: &[String], y_desc: &str, counts: bool) -> Result<()> {
+    let labels = groups.to_vec();
+    let x_label = move |x: &f64| {
+        let i = x.floor() as usize;
+        if (x - i as f64 - 0.5).abs() < 1e-6 {
+            labels.get(i).cloned().unwrap_or_default()
+        } else {
+            String::new()
+        }
+    };
+    let count_label = |y: &f64| {
+        if (y - y.round()).abs() < 1e-9 {
+            format!("{y:.0}")
+        } else {
+            String::new()
+        }
+    };
+    let mut mesh = chart.configure_mesh();
+    mesh.disable_x_mesh()
+        .light_line_style(WHITE)
+        .x_labels(groups.len() * 2 + 1)
+        .x_label_formatter(&x_label)
+        .y_desc(y_desc);
+    if counts {
+        mesh.y_label_formatter(&count_label);
+    }
+    mesh.draw().map_err(plot_error)
 }
 
 /// What one estimator was fed: its (λ̂, μ̂) pairs.
@@ -501,5 +572,70 @@ mod tests {
         std::fs::remove_file(&path).unwrap();
         assert!(svg.contains("slip asked for, fuse"), "{svg}");
         assert!(!svg.contains("slip asked for, rls-cd"));
+    }
+
+    fn svg_of(draw: impl FnOnce(&Path) -> Result<()>) -> String {
+        let path = std::env::temp_dir().join(format!(
+            "slipstream-plot-{}-{:?}.svg",
+            std::process::id(),
+            std::thread::current().id()
+        ));
+        draw(&path).unwrap();
+        let svg = std::fs::read_to_string(&path).unwrap();
+        std::fs::remove_file(&path).unwrap();
+        svg
+    }
+
+    /// The text of every `<text>` element of an SVG.
+    fn texts(svg: &str) -> Vec<String> {
+        svg.split("<text")
+            .skip(1)
+            .filter_map(|t| {
+                let body = &t[t.find('>')? + 1..];
+                Some(body[..body.find("</text>")?].trim().to_owned())
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_long_tail_gets_a_zoomed_panel_and_a_short_one_does_not() {
+        let tail = vec![("fuse", vec![0.99, 1.0, 1.01, 1.02, 2.5])];
+        let svg = svg_of(|p| cumulative(p, "t", "ratio", &tail, Some(1.1)));
+        assert!(svg.contains("ratios up to 1.1") && svg.contains("all runs"));
+        let short = vec![("fuse", vec![0.99, 1.0, 1.01, 1.02])];
+        let svg = svg_of(|p| cumulative(p, "t", "ratio", &short, Some(1.1)));
+        assert!(!svg.contains("ratios up to") && !svg.contains("all runs"));
+        // Without a zoom, one panel whatever the tail.
+        let svg = svg_of(|p| cumulative(p, "t", "ratio", &tail, None));
+        assert!(!svg.contains("ratios up to"));
+    }
+
+    #[test]
+    fn counts_are_labelled_as_whole_numbers_and_other_values_are_not() {
+        let groups = vec!["gt".to_owned(), "fuse".to_owned()];
+        let counts = vec![
+            ("runs locked", vec![96.0, 85.0]),
+            ("over 1 s", vec![0.0, 1.0]),
+        ];
+        let counted = texts(&svg_of(|p| grouped_bars(p, "t", "runs", &groups, &counts)));
+        let has = |t: &str| counted.iter().any(|x| x == t);
+        assert!(
+            has("96") && has("85") && has("1"),
+            "each bar's count: {counted:?}"
+        );
+        assert!(
+            has("20") && !has("20.0"),
+            "whole-number axis labels: {counted:?}"
+        );
+        let ratios = vec![("fuse", vec![1.25, 1.5])];
+        let labels = texts(&svg_of(|p| grouped_bars(p, "t", "ratio", &groups, &ratios)));
+        assert!(
+            !labels.iter().any(|x| x == "1.25"),
+            "no bar labels: {labels:?}"
+        );
+        assert!(
+            labels.iter().any(|x| x == "1.0"),
+            "decimal axis labels: {labels:?}"
+        );
     }
 }

@@ -180,6 +180,10 @@ pub fn read_lines(path: &Path) -> Result<Vec<Row>> {
     Ok(rows)
 }
 
+/// The ratio to `gt` up to which plots/ratio.svg draws a second, zoomed panel: a tenth beyond
+/// `gt`, where the variants worth comparing differ.
+const RATIO_ZOOM: f64 = 1.1;
+
 /// plots/ratio.svg: each estimator's stop-distance ratios to `gt`, cumulative; its caption
 /// and path for the report, or `None` (with a warning) where it could not be drawn.
 fn ratio_figure(
@@ -205,6 +209,7 @@ fn ratio_figure(
         &format!("sweep {name}: stopping distance / gt's"),
         "stop-distance ratio to gt",
         &series,
+        Some(RATIO_ZOOM),
     )
     .map(|()| ("ratio to gt, cumulative", "plots/ratio.svg"))
     .map_err(|e| eprintln!("warning: no figure: {e:#}"))
