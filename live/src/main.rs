@@ -83,9 +83,13 @@ struct Relay {
     pace: Pace,
     received: u64,
     forwarded: u64,
-    /// The last tick received since the bridge subscribed, and the ticks missing after it.
+    /// The last tick received since the bridge subscribed.
     last_tick: Option<u64>,
+    /// Ticks missing in what was received, of past subscriptions, that the timings received
+    /// cover (see [`settle`]).
     gaps: u64,
+    /// The gaps of the present subscription: (the tick after a gap, the ticks missing).
+    gap_events: Vec<(u64, u64)>,
     /// The message being forwarded, kept between samples.
     message: Vec<u8>,
 }
@@ -122,7 +126,10 @@ fn drain<T: ipc::Topic>(
         seen(s.payload());
         let tick = s.payload().tick();
         if let Some(last) = relay.last_tick {
-            relay.gaps += tick.saturating_sub(last + 1);
+            let missing = tick.saturating_sub(last + 1);
+            if missing > 0 {
+                relay.gap_events.push((tick, missing));
+            }
         }
         relay.last_tick = Some(tick);
         let t_ns = s.payload().t_ns();
@@ -203,6 +210,7 @@ fn relays(context: &Arc<Context>, rate: f64) -> Result<Vec<Relay>> {
             forwarded: 0,
             last_tick: None,
             gaps: 0,
+            gap_events: Vec::new(),
             message: Vec::with_capacity(512),
         });
     }
@@ -224,7 +232,7 @@ fn relay_until_stopped(
     };
     // Subscribed only while a client is connected.
     let mut channels: Option<ipc::AllChannels> = None;
-    let mut skipped = 0u64;
+    let mut skips = Skips::default();
     loop {
         let finishing = stack.termination_requested();
         let watched = clients.now.load(Ordering::Relaxed) > 0;
@@ -233,12 +241,19 @@ fn relay_until_stopped(
             for relay in [&mut *rm, &mut *rt, &mut *re, &mut *rc, &mut *rti] {
                 relay.last_tick = None;
             }
+            skips.timing_from = None;
         }
         while let Some(subs) = &channels {
             let relays = [&mut *rm, &mut *rt, &mut *re, &mut *rc, &mut *rti, &mut *rl];
-            if !drain_all(subs, relays, server, start, &mut skipped)? {
+            if !drain_all(subs, relays, server, start, &mut skips)? {
                 break;
             }
+        }
+        if finishing || (!watched && channels.is_some()) {
+            settle(
+                [&mut *rm, &mut *rt, &mut *re, &mut *rc, &mut *rti],
+                skips.timing_from,
+            );
         }
         if finishing {
             break;
@@ -251,18 +266,52 @@ fn relay_until_stopped(
         // loop's core from it for nothing.
         std::thread::sleep(if channels.is_some() { POLL } else { IDLE });
     }
-    Ok(skipped)
+    Ok(skips.skipped)
+}
+
+/// What the timings received say about skipped ticks.
+#[derive(Debug, Default)]
+struct Skips {
+    /// The ticks the plant skipped after overruns, as the timings received report them.
+    skipped: u64,
+    /// The tick of the first timing received since the bridge last subscribed.
+    timing_from: Option<u64>,
+}
+
+/// Moves the gaps of a subscription that the timings received cover into each relay's count:
+/// those at ticks from the first timing received (a timing reports the ticks skipped just
+/// before its own). The six subscribers are made one after another, the timing's last, so a
+/// skip while they are being made shows as a gap on the first channels with no timing to say
+/// so; such a gap is no sample lost by the bridge, and is left out.
+fn settle<'a>(relays: impl IntoIterator<Item = &'a mut Relay>, timing_from: Option<u64>) {
+    for relay in relays {
+        relay.gaps += covered_gaps(&relay.gap_events, timing_from);
+        relay.gap_events.clear();
+    }
+}
+
+/// The ticks missing in `gap_events` (the tick after each gap, its length) at ticks from
+/// `timing_from`; none without a timing.
+fn covered_gaps(gap_events: &[(u64, u64)], timing_from: Option<u64>) -> u64 {
+    let Some(from) = timing_from else {
+        return 0;
+    };
+    gap_events
+        .iter()
+        .filter(|(tick, _)| *tick >= from)
+        .map(|(_, missing)| missing)
+        .sum()
 }
 
 /// Takes everything queued on the six channels once, each into its relay (in
-/// [`CHANNELS`] order); adds the ticks the timings say were skipped to `skipped`. Returns
-/// whether there was any.
+/// [`CHANNELS`] order); notes in `skips` what the timings say was skipped. Returns whether
+/// there was any.
 fn drain_all(
     (m, t, e, c, ti, l): &ipc::AllChannels,
     [rm, rt, re, rc, rti, rl]: [&mut Relay; 6],
     server: &WebSocketServerHandle,
     start: u64,
-    skipped: &mut u64,
+    skips: &mut Skips,
 ) -> Result<bool> {
     let mut any = drain(m, rm, start, (|_: &_| (), |_| ()))?;
     // The run's simulated time goes out with the truth.
@@ -270,8 +319,11 @@ fn drain_all(
     any |= drain(t, rt, start, (|_: &_| (), time))?;
     any |= drain(e, re, start, (|_: &_| (), |_| ()))?;
     any |= drain(c, rc, start, (|_: &_| (), |_| ()))?;
-    let skips = |timing: &Timing| *skipped += timing.skipped_ticks;
-    any |= drain(ti, rti, start, (skips, |_| ()))?;
+    let note = |timing: &Timing| {
+        skips.skipped += timing.skipped_ticks;
+        skips.timing_from.get_or_insert(timing.tick);
+    };
+    any |= drain(ti, rti, start, (note, |_| ()))?;
     let now = Instant::now();
     while let Some(s) = l.receive()? {
         any = true;
@@ -329,5 +381,26 @@ fn main() -> std::process::ExitCode {
             eprintln!("slipstream-live: error: {e:#}");
             std::process::ExitCode::FAILURE
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::covered_gaps;
+
+    #[test]
+    fn a_gap_counts_only_from_the_first_timing_received() {
+        // A skip of one tick reported by the timing of tick 101, seen as a gap at 101 on a
+        // channel subscribed before the timing; later, a two-tick skip at 500.
+        let events = [(101, 1), (500, 2)];
+        // The timing subscribed in time for both: both count against the skips it reports.
+        assert_eq!(covered_gaps(&events, Some(90)), 3);
+        // The timing subscribed after the first (its first sample tick 102): only the second.
+        assert_eq!(covered_gaps(&events, Some(102)), 2);
+        // The gap at the first timing's own tick is one that timing reports.
+        assert_eq!(covered_gaps(&events, Some(101)), 3);
+        // No timing received: nothing to say which gaps were skips, so none counts.
+        assert_eq!(covered_gaps(&events, None), 0);
+        assert_eq!(covered_gaps(&[], Some(0)), 0);
     }
 }
