@@ -394,6 +394,7 @@ pub fn grouped_bars(
     Ok(())
 }
 
+/// The chart [`grouped_bars`] draws on.
 type BarChart<'a> = ChartContext<
     'a,
     SVGBackend<'a>,
@@ -565,15 +566,13 @@ mod tests {
             Line::of_estimates("fuse", &asking),
             Line::of_estimates("rls-cd", &plain),
         ];
-        let path = std::env::temp_dir().join(format!("slipstream-plot-{}.svg", std::process::id()));
         let t: Vec<f64> = (0..100).map(|k| k as f64 * 1e-3).collect();
-        time_response(&path, "test", &t, &vec![0.12; 100], &lines).unwrap();
-        let svg = std::fs::read_to_string(&path).unwrap();
-        std::fs::remove_file(&path).unwrap();
+        let svg = svg_of(|p| time_response(p, "test", &t, &vec![0.12; 100], &lines));
         assert!(svg.contains("slip asked for, fuse"), "{svg}");
         assert!(!svg.contains("slip asked for, rls-cd"));
     }
 
+    /// The SVG `draw` writes, read back from a file of this test's own.
     fn svg_of(draw: impl FnOnce(&Path) -> Result<()>) -> String {
         let path = std::env::temp_dir().join(format!(
             "slipstream-plot-{}-{:?}.svg",
