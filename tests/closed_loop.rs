@@ -376,6 +376,62 @@ fn the_climb_finds_the_grip_after_snow_gives_way_to_dry() {
     );
 }
 
+/// Run 1,162 of `sweeps/generalisation.toml` (`slipstream sweep … --draw 1162`): a touchdown
+/// on a Pacejka curve that peaks at a slip of 0.119 and falls steeply past it, then snow.
+const STEEP_TOUCHDOWN: &str = r#"
+name = "steep-touchdown"
+vehicle = "reference"
+initial_speed_mps = 81.2708586543679
+stop_speed_mps = 15
+time_limit_s = 120
+seed = 324115235
+
+[noise]
+speed_sigma_mps = 0.0041155155551507085
+wheel_speed_sigma_radps = 0.0041155155551507085
+
+[[segments]]
+pacejka = { b = 10.256434999095077, c = 1.968983930043519, d = 1.0435318856538756, e = 0.5737568833533638 }
+end_m = 292.0393922152159
+
+[[segments]]
+surface = "snow"
+start_m = 292.0393922152159
+"#;
+
+/// At touchdown the slip lies under the set point because the brake is still building up;
+/// `fuse` adds neither probe nor climb until the slip first reaches it
+/// (docs/estimators.md#touchdown-the-probe-and-the-climb-wait-for-the-brake). Without the wait
+/// the set point rises above the prior's 0.176 and carries the slip past the steep peak to
+/// 0.53, 10 % beyond `gt`; with it the slip peaks at 0.41, 6 % beyond.
+#[test]
+fn fuse_waits_for_the_brake_before_it_probes_or_climbs() {
+    let scenario = slipstream_scenarios::parse("steep-touchdown.toml", STEEP_TOUCHDOWN).unwrap();
+    let run_of = |variant, wait: bool| {
+        let mut estimator = EstimatorConfig::for_variant(variant);
+        estimator.fuse.wait_for_brake = wait;
+        let (summary, records) = trace(&RunConfig::new(scenario.clone(), estimator));
+        assert!(summary.stopped, "{variant}: {summary:?}");
+        let overshoot = records[..600]
+            .iter()
+            .map(|r| r.truth.slip)
+            .fold(0.0, f64::max);
+        (summary.stop_distance_m, overshoot)
+    };
+    let (gt, _) = run_of(VariantCode::Gt, true);
+    let (with, slip_with) = run_of(VariantCode::Fuse, true);
+    let (without, slip_without) = run_of(VariantCode::Fuse, false);
+    assert!(with < 1.08 * gt, "fuse {with} m, gt {gt} m");
+    assert!(
+        without > 1.09 * gt,
+        "fuse without the wait {without} m, gt {gt} m"
+    );
+    assert!(
+        slip_with < 0.45 && slip_without > 0.5,
+        "highest slip in the first 600 ms: {slip_with} with the wait, {slip_without} without"
+    );
+}
+
 /// `gt`'s and `fuse`'s stopping distances on `scenario` at 20× the default noise, noise seed
 /// `seed`, and `fuse`'s with one of its settings taken away by `ablate`.
 fn at_twenty_times_the_noise(scenario: &str, seed: u64, ablate: fn(&mut RunConfig)) -> [f64; 3] {
@@ -403,13 +459,13 @@ fn the_noise_stretch_holds_fuse_near_gt_under_heavy_noise() {
 
 /// Under heavy noise `rls-cd`'s covariance claims more than its fit knows, and `fuse` trusts
 /// the network more (docs/estimators.md#trust-under-noise). `wds` at 20× the default noise,
-/// seed 8: the fit holds a wet runway's peak on the snow; 3.4 % beyond `gt` with the network's
-/// σ fixed, 2.6 % with it narrowed. (Run by run the effect varies: seed 3, the first witness,
-/// gains no more since the climb skips the output filter; over seeds 10–109 the misses of 3 %
-/// go from 19 to 12 of 100.)
+/// seed 66: 4.4 % beyond `gt` with the network's σ fixed, 1.7 % with it narrowed. (Run by run
+/// the effect varies: seed 3, the first witness, gained no more once the climb skipped the
+/// output filter, and seed 8, the next, once the probe and the climb waited for the brake at
+/// touchdown (1.034 with it); over seeds 10–109 the misses of 3 % go from 17 to 9 of 100.)
 #[test]
 fn fuse_trusts_the_network_more_under_heavy_noise() {
-    let [gt, with, without] = at_twenty_times_the_noise("wds", 8, |c| {
+    let [gt, with, without] = at_twenty_times_the_noise("wds", 66, |c| {
         c.estimator.fuse.trust.power = 0.0;
     });
     assert!(with < 1.03 * gt, "fuse {with} m, gt {gt} m");

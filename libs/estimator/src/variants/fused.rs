@@ -17,7 +17,8 @@ use slipstream_schemas::VariantCode;
 /// fusion plus a small [`Probe`], a dither sized by its σ, so that an unsure estimate keeps
 /// exciting the fit, and plus a [`Climb`] while the slip lies far below it
 /// ([`OptimalSlipEstimator::target`]; the climb after the output filter,
-/// [`OptimalSlipEstimator::target_step`]).
+/// [`OptimalSlipEstimator::target_step`]). Neither acts at touchdown until the slip has first
+/// come within the climb's margin of the fusion ([`FuseConfig::wait_for_brake`]).
 ///
 /// What it answers as λ̂* is its best guess, not that target: the probe left out, and where
 /// the fit has no interior peak (`rls-cd`'s σ NaN: its curve still rising, or falling, at the
@@ -37,6 +38,9 @@ pub struct Fused {
     runaway: Option<u64>,
     /// What the climb remembers to tell a wheel spinning up.
     gain: GainWatch,
+    /// Whether the slip has come within the climb's margin of the fusion since the start
+    /// (or the last reset): the brake has built up.
+    braking: bool,
 }
 
 /// What the [`Climb`] remembers between ticks to tell a wheel spinning up on a grippier
@@ -110,6 +114,12 @@ pub struct FuseConfig {
     /// Scale of the σ reported with the fusion's answer (the probe reads the σ unscaled),
     /// chosen so that the 2σ band holds λ* on about 95 % of ticks (docs/estimators.md#answer-and-target).
     pub sigma_scale: f64,
+    /// Neither probe nor climb until the slip has first come within the climb's margin
+    /// (`climb.below`) of the fusion. At touchdown the slip lies under the set point because
+    /// the brake is still building up, not because the runway gained grip, and the build-up
+    /// sweeps the curve by itself; a set point raised above the prior then carries the slip
+    /// past a steep peak (docs/estimators.md#touchdown-the-probe-and-the-climb-wait-for-the-brake).
+    pub wait_for_brake: bool,
 }
 
 impl FuseConfig {
@@ -121,6 +131,7 @@ impl FuseConfig {
         probe: Probe::DEFAULT,
         climb: Climb::DEFAULT,
         sigma_scale: 0.5,
+        wait_for_brake: true,
     };
 }
 
@@ -296,6 +307,7 @@ impl Fused {
             below_since: None,
             runaway: None,
             gain: GainWatch::NEW,
+            braking: false,
         }
     }
 
@@ -315,6 +327,11 @@ impl Fused {
         let from = self
             .gain
             .climb_from(&c, input.tick, slip, fused.optimal_slip, calm);
+        self.braking |= slip >= from - c.below;
+        if !self.braking && self.config.wait_for_brake {
+            self.below_since = None;
+            return 0.0;
+        }
         if !(calm && fused.sigma.is_finite() && slip < from - c.below) {
             self.below_since = None;
             return 0.0;
@@ -398,8 +415,13 @@ impl OptimalSlipEstimator for Fused {
         }
         let fused = fuse(a, b);
         self.climb = self.climb(input, &fused);
+        let probe = if self.braking || !self.config.wait_for_brake {
+            self.config.probe.offset(input.tick, fused.sigma)
+        } else {
+            0.0
+        };
         self.target = if fused.valid {
-            fused.optimal_slip + self.config.probe.offset(input.tick, fused.sigma)
+            fused.optimal_slip + probe
         } else {
             f64::NAN
         };
@@ -430,6 +452,7 @@ impl OptimalSlipEstimator for Fused {
         self.below_since = None;
         self.runaway = None;
         self.gain = GainWatch::NEW;
+        self.braking = false;
     }
 }
 
@@ -691,6 +714,56 @@ mod tests {
     }
 
     #[test]
+    fn at_touchdown_neither_probe_nor_climb_acts_until_the_brake_has_built_up() {
+        let (sure, network) = (raw(0.12, 0.2), raw(0.2, 0.11));
+        let expected = fuse(sure, raw(0.2, 0.7));
+        let build_up = |config: FuseConfig| {
+            let mut f = Fused::new(
+                Box::new(Constant(sure)),
+                Box::new(Constant(network)),
+                config,
+            );
+            // The brake builds up: the slip rises from 0 to just under the climb's margin
+            // below the fusion over 150 ticks, past the probe's crest (tick 125).
+            let top = expected.optimal_slip - 1.01 * config.climb.below;
+            let asked = (0..150)
+                .map(|t| {
+                    f.estimate(&EstimatorInput::pair(t, top * t as f64 / 149.0, 0.5));
+                    f.target().unwrap() + f.target_step() - expected.optimal_slip
+                })
+                .collect::<Vec<_>>();
+            // Then it reaches the margin: from there on, the probe.
+            f.estimate(&EstimatorInput::pair(
+                150,
+                top + 0.02 * config.climb.below,
+                0.5,
+            ));
+            let after = f.target().unwrap() - expected.optimal_slip;
+            (asked, after)
+        };
+        let (waiting, after) = build_up(FuseConfig::DEFAULT);
+        assert!(waiting.iter().all(|x| x.abs() < 1e-12), "{waiting:?}");
+        let probe = Probe::DEFAULT.offset(150, expected.sigma);
+        assert!(
+            probe.abs() > 1e-3 && (after - probe).abs() < 1e-12,
+            "{after}"
+        );
+        // Without the wait the probe and, after `below_ticks`, the climb raise the set point
+        // while the brake is still building up.
+        let (eager, _) = build_up(FuseConfig {
+            wait_for_brake: false,
+            ..FuseConfig::DEFAULT
+        });
+        let crest = Probe::DEFAULT.offset(125, expected.sigma);
+        let climb = (Climb::DEFAULT.sigmas * expected.sigma).min(Climb::DEFAULT.max);
+        assert!(
+            (eager[125] - (crest + climb)).abs() < 1e-12,
+            "{}",
+            eager[125]
+        );
+    }
+
+    #[test]
     fn the_target_climbs_while_the_slip_lies_below_and_not_after_a_runaway() {
         let (sure, network) = (raw(0.12, 0.2), raw(0.2, 0.11));
         let expected = fuse(sure, raw(0.2, 0.7));
@@ -728,10 +801,13 @@ mod tests {
         assert!((at(&mut f, 1500, expected.optimal_slip + 2.0 * c.runaway)).abs() < 1e-12);
         assert!((at(&mut f, 2000, 0.01)).abs() < 1e-12);
         assert!((at(&mut f, 1500 + c.hold_ticks + 500, 0.01) - climb).abs() < 1e-12);
-        // Reset forgets the runaway.
+        // Reset forgets the runaway, and that the brake had built up: no climb until the
+        // slip has first come within `below` of the fusion, then the climb at once.
         at(&mut f, 5000, 0.9);
         f.reset();
-        assert!((at(&mut f, 5500, 0.01) - climb).abs() < 1e-12);
+        assert!((at(&mut f, 5500, 0.01)).abs() < 1e-12);
+        at(&mut f, 6000, expected.optimal_slip - c.below);
+        assert!((at(&mut f, 6500, 0.01) - climb).abs() < 1e-12);
         // Without a σ the fusion has no climb (the mean with a fit that has no peak reaches up
         // already).
         let mut peakless = Fused::new(
