@@ -311,6 +311,11 @@ impl Fused {
         }
     }
 
+    /// Whether the probe and the climb may act ([`FuseConfig::wait_for_brake`]).
+    fn brake_built_up(&self) -> bool {
+        self.braking || !self.config.wait_for_brake
+    }
+
     /// The [`Climb`] of tick `input` for the fusion `fused`, after noting a runaway.
     fn climb(&mut self, input: &EstimatorInput, fused: &RawEstimate) -> f64 {
         let c = self.config.climb;
@@ -328,7 +333,7 @@ impl Fused {
             .gain
             .climb_from(&c, input.tick, slip, fused.optimal_slip, calm);
         self.braking |= slip >= from - c.below;
-        if !self.braking && self.config.wait_for_brake {
+        if !self.brake_built_up() {
             self.below_since = None;
             return 0.0;
         }
@@ -415,7 +420,7 @@ impl OptimalSlipEstimator for Fused {
         }
         let fused = fuse(a, b);
         self.climb = self.climb(input, &fused);
-        let probe = if self.braking || !self.config.wait_for_brake {
+        let probe = if self.brake_built_up() {
             self.config.probe.offset(input.tick, fused.sigma)
         } else {
             0.0
