@@ -107,17 +107,8 @@ fn run(cli: Cli) -> Result<()> {
         Command::Schemas { .. } => emit(&slipstream_schemas::python::module()),
         Command::Inspect { file } => inspect(&file),
         Command::Recover { input, output } => {
-            let r = slipstream_recorder::recover(&input, &output)?;
-            let why = r
-                .stopped_at
-                .map_or_else(String::new, |e| format!(" (reading stopped at: {e})"));
-            emit(&format!(
-                "{}: {} messages and {} metadata records saved to {}{why}\n",
-                input.display(),
-                r.messages,
-                r.metadata,
-                output.display()
-            ))
+            let recovery = slipstream_recorder::recover(&input, &output)?;
+            emit(&recovery.text(&input, &output))
         }
         #[cfg(feature = "train")]
         Command::Train(args) => train::train(args),
@@ -172,33 +163,12 @@ struct RunArgs {
     scheduling: slipstream_run::Scheduling,
 }
 
-/// `runs/SCENARIO-VARIANT-YYYYMMDDTHHMMSSZ.mcap`, from the UTC time now.
-fn default_recording(spec: &RunSpec) -> std::path::PathBuf {
-    let now = time::OffsetDateTime::now_utc();
-    let stamp = format!(
-        "{:04}{:02}{:02}T{:02}{:02}{:02}Z",
-        now.year(),
-        u8::from(now.month()),
-        now.day(),
-        now.hour(),
-        now.minute(),
-        now.second()
-    );
-    let stem = std::path::Path::new(&spec.scenario)
-        .file_stem()
-        .map_or_else(
-            || spec.scenario.clone(),
-            |s| s.to_string_lossy().into_owned(),
-        );
-    std::path::PathBuf::from("runs").join(format!("{stem}-{}-{stamp}.mcap", spec.estimator))
-}
-
 fn run_stack(args: RunArgs) -> Result<()> {
     let spec = &args.sim.spec;
     let record = if args.no_record {
         None
     } else {
-        Some(args.out.clone().unwrap_or_else(|| default_recording(spec)))
+        Some(args.out.clone().unwrap_or_else(|| spec.default_recording()))
     };
     let sink = match &args.sim.trace {
         Some(path) => Some(Box::new(
@@ -257,39 +227,10 @@ fn emit(text: &str) -> Result<()> {
 }
 
 fn inspect(file: &std::path::Path) -> Result<()> {
-    let i = slipstream_recorder::inspect(file)?;
-    let seconds = i.span_ns.1.saturating_sub(i.span_ns.0) as f64 * 1e-9;
-    let mut text = format!(
-        "{}: {} messages in {} chunks, {seconds:.3} s of log time\n",
-        file.display(),
-        i.messages,
-        i.chunks
-    );
-    for (topic, schema, count) in &i.topics {
-        text += &format!("  {topic:<22} {count:>8}  {schema}\n");
-    }
-    match &i.manifest {
-        Some(manifest) => {
-            text += "manifest:\n";
-            for (key, value) in slipstream_run::manifest::readable(manifest) {
-                text += &format!("  {key:<40} {value}\n");
-            }
-        }
-        None => text += "no run manifest\n",
-    }
-    emit(&text)
+    let inspection = slipstream_recorder::inspect(file)?;
+    emit(&inspection.text(file, slipstream_run::manifest::readable))
 }
 
 fn scenarios() -> Result<()> {
-    let mut text = format!(
-        "{:<6} {:<10} {:>6} {:>6}  description\n",
-        "name", "vehicle", "v0", "stop"
-    );
-    for s in slipstream_scenarios::suite()? {
-        text += &format!(
-            "{:<6} {:<10} {:>6} {:>6}  {}\n",
-            s.name, s.vehicle_profile, s.initial_speed_mps, s.stop_speed_mps, s.description
-        );
-    }
-    emit(&text)
+    emit(&slipstream_scenarios::table(&slipstream_scenarios::suite()?))
 }

@@ -39,20 +39,6 @@ pub struct ReplayArgs {
     threads: usize,
 }
 
-/// The variants of a list in their first order, without repeats.
-pub fn variants(list: &[VariantCode]) -> Result<Vec<VariantCode>> {
-    let mut out: Vec<VariantCode> = Vec::new();
-    for v in list {
-        if !out.contains(v) {
-            out.push(*v);
-        }
-    }
-    if out.is_empty() {
-        bail!("no estimator given");
-    }
-    Ok(out)
-}
-
 /// A progress bar over the ticks to replay, shown on a terminal only.
 struct Bar(ProgressBar);
 
@@ -69,7 +55,16 @@ impl Progress for Bar {
 }
 
 pub fn run(args: ReplayArgs) -> Result<()> {
-    let variants = variants(&args.estimators)?;
+    // Each variant once, in the order given.
+    let mut variants: Vec<VariantCode> = Vec::new();
+    for v in &args.estimators {
+        if !variants.contains(v) {
+            variants.push(*v);
+        }
+    }
+    if variants.is_empty() {
+        bail!("no estimator given");
+    }
     for dir in [&args.out, &args.plot].into_iter().flatten() {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     }
@@ -100,17 +95,8 @@ pub fn run(args: ReplayArgs) -> Result<()> {
     for e in &report.errors {
         eprintln!("error: {}", e.error);
     }
-    if !report.errors.is_empty() {
-        bail!(
-            "{} of {} files could not be replayed in full",
-            report
-                .errors
-                .iter()
-                .map(|e| &e.file)
-                .collect::<std::collections::BTreeSet<_>>()
-                .len(),
-            args.files.len()
-        );
+    match report.failure(args.files.len()) {
+        Some(why) => Err(anyhow::anyhow!(why)),
+        None => Ok(()),
     }
-    Ok(())
 }

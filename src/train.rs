@@ -77,13 +77,7 @@ pub fn train(args: TrainArgs) -> Result<()> {
             shuffle_window: args.shuffle_window.unwrap_or_default(),
             reduced: args.reduced,
         })?;
-        println!("round  windows  validation RMSE  best epoch");
-        for r in &card.rounds {
-            println!(
-                "{:>5} {:>8} {:>16.4} {:>11}",
-                r.round, r.windows, r.validation_rmse, r.best_epoch
-            );
-        }
+        print!("{}", card.text());
         println!("→ {} (card: {})", path.display(), card_path.display());
         return Ok(());
     }
@@ -98,25 +92,6 @@ pub fn train(args: TrainArgs) -> Result<()> {
         split: args.split.unwrap_or_default(),
         keep: args.keep.unwrap_or_default(),
     })?;
-    println!(
-        "learning report (RMSE of λ̂* per window; mlp-d: mean of {} MC passes)",
-        card.mc_passes
-    );
-    println!(
-        "{:<7} {:>8} {:>10} {:>8} {:>8} {:>8} {:>8}",
-        "network", "train", "validation", "test", "D", "W", "S"
-    );
-    for r in &card.learning {
-        println!(
-            "{:<7} {:>8.4} {:>10.4} {:>8.4} {:>8.4} {:>8.4} {:>8.4}",
-            r.network, r.train, r.validation, r.test, r.dry, r.wet, r.snow
-        );
-    }
-    println!(
-        "(predicting the mean λ* gives test RMSE {:.4}; training took {:.0} s; card: {})",
-        card.baseline_test_rmse,
-        card.training_seconds,
-        card_path.display()
-    );
+    print!("{}", card.text(&card_path));
     Ok(())
 }

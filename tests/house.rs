@@ -1,10 +1,13 @@
 //! The house rules a reader relies on: no function of the shipped code (tests aside) runs
-//! longer than a screen and a half, so each can be read whole.
+//! longer than a screen and a half, so each can be read whole, and the command (`src/`) stays
+//! argument wiring — parse, call one library function, print — with the work in the crates.
 
 use std::path::{Path, PathBuf};
 
 const ROOT: &str = env!("CARGO_MANIFEST_DIR");
 const MAX_LINES: usize = 80;
+/// The command's whole size: what grows past it is work that belongs in a library crate.
+const MAX_COMMAND_LINES: usize = 700;
 
 /// The Rust sources of the shipped crates: everything but tests, benches and build output.
 fn shipped_sources(dir: &Path, out: &mut Vec<PathBuf>) {
@@ -192,6 +195,31 @@ fn no_shipped_function_is_longer_than_80_lines() {
         long.is_empty(),
         "functions over {MAX_LINES} lines (split them):\n{}",
         long.join("\n")
+    );
+}
+
+#[test]
+fn the_command_stays_argument_wiring() {
+    let mut files = Vec::new();
+    shipped_sources(&Path::new(ROOT).join("src"), &mut files);
+    assert!(files.len() >= 2, "the walk found only {files:?}");
+    let mut sizes: Vec<(usize, String)> = files
+        .iter()
+        .map(|f| {
+            let lines = std::fs::read_to_string(f).unwrap().lines().count();
+            (
+                lines,
+                f.strip_prefix(ROOT).unwrap_or(f).display().to_string(),
+            )
+        })
+        .collect();
+    let total: usize = sizes.iter().map(|(n, _)| n).sum();
+    sizes.sort();
+    sizes.reverse();
+    assert!(
+        total <= MAX_COMMAND_LINES,
+        "src/ has {total} lines, over {MAX_COMMAND_LINES}: move the work (text, tables, rules) \
+         into the crate the command calls; by file: {sizes:?}"
     );
 }
 

@@ -359,6 +359,37 @@ pub struct Inspection {
     pub manifest: Option<BTreeMap<String, String>>,
 }
 
+impl Inspection {
+    /// The inspection of `file` for a person: counts, each topic, and the manifest as the
+    /// `key value` lines `manifest_lines` makes of its metadata.
+    pub fn text(
+        &self,
+        file: &Path,
+        manifest_lines: impl FnOnce(&BTreeMap<String, String>) -> Vec<(String, String)>,
+    ) -> String {
+        let seconds = self.span_ns.1.saturating_sub(self.span_ns.0) as f64 * 1e-9;
+        let mut text = format!(
+            "{}: {} messages in {} chunks, {seconds:.3} s of log time\n",
+            file.display(),
+            self.messages,
+            self.chunks
+        );
+        for (topic, schema, count) in &self.topics {
+            text += &format!("  {topic:<22} {count:>8}  {schema}\n");
+        }
+        match &self.manifest {
+            Some(manifest) => {
+                text += "manifest:\n";
+                for (key, value) in manifest_lines(manifest) {
+                    text += &format!("  {key:<40} {value}\n");
+                }
+            }
+            None => text += "no run manifest\n",
+        }
+        text
+    }
+}
+
 /// Why a file cannot be inspected.
 #[derive(Debug, thiserror::Error)]
 pub enum InspectError {
@@ -767,6 +798,23 @@ pub struct Recovery {
     pub metadata: usize,
     /// Why reading stopped before the end, if it did (the cut).
     pub stopped_at: Option<String>,
+}
+
+impl Recovery {
+    /// What was saved from `input` to `output`, in one line for a person.
+    pub fn text(&self, input: &Path, output: &Path) -> String {
+        let why = self
+            .stopped_at
+            .as_ref()
+            .map_or_else(String::new, |e| format!(" (reading stopped at: {e})"));
+        format!(
+            "{}: {} messages and {} metadata records saved to {}{why}\n",
+            input.display(),
+            self.messages,
+            self.metadata,
+            output.display()
+        )
+    }
 }
 
 /// Rewrites every readable message and metadata record of a damaged recording (a recorder

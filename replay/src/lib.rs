@@ -338,6 +338,19 @@ pub struct ReplayOptions {
 }
 
 impl Report {
+    /// Why the replay of `files` inputs failed, when some could not be replayed in full.
+    pub fn failure(&self, files: usize) -> Option<String> {
+        if self.errors.is_empty() {
+            return None;
+        }
+        let failed: std::collections::BTreeSet<&str> =
+            self.errors.iter().map(|e| e.file.as_str()).collect();
+        Some(format!(
+            "{} of {files} files could not be replayed in full",
+            failed.len()
+        ))
+    }
+
     /// The replay table as `slipstream replay` prints it: a row per (file, variant), the
     /// verification of each file, and the totals (`files` inputs in `elapsed_s`).
     pub fn text(&self, files: usize, elapsed_s: f64) -> String {

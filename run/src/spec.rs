@@ -145,6 +145,28 @@ impl std::fmt::Display for ControllerArg {
 }
 
 impl RunSpec {
+    /// Where a run's recording goes when no file is named:
+    /// `runs/SCENARIO-VARIANT-YYYYMMDDTHHMMSSZ.mcap`, stamped with the UTC time now.
+    pub fn default_recording(&self) -> std::path::PathBuf {
+        let now = time::OffsetDateTime::now_utc();
+        let stamp = format!(
+            "{:04}{:02}{:02}T{:02}{:02}{:02}Z",
+            now.year(),
+            u8::from(now.month()),
+            now.day(),
+            now.hour(),
+            now.minute(),
+            now.second()
+        );
+        let stem = std::path::Path::new(&self.scenario)
+            .file_stem()
+            .map_or_else(
+                || self.scenario.clone(),
+                |s| s.to_string_lossy().into_owned(),
+            );
+        std::path::PathBuf::from("runs").join(format!("{stem}-{}-{stamp}.mcap", self.estimator))
+    }
+
     /// The default run of `variant` on `scenario`.
     pub fn new(scenario: &str, variant: VariantCode) -> Self {
         Self {

@@ -139,6 +139,22 @@ pub fn suite() -> Result<Vec<Scenario>, ScenarioError> {
     SUITE.iter().map(|name| builtin(name)).collect()
 }
 
+/// `scenarios` as the table `slipstream scenarios` prints: name, vehicle, initial and stop
+/// speed, description.
+pub fn table(scenarios: &[Scenario]) -> String {
+    let mut text = format!(
+        "{:<6} {:<10} {:>6} {:>6}  description\n",
+        "name", "vehicle", "v0", "stop"
+    );
+    for s in scenarios {
+        text += &format!(
+            "{:<6} {:<10} {:>6} {:>6}  {}\n",
+            s.name, s.vehicle_profile, s.initial_speed_mps, s.stop_speed_mps, s.description
+        );
+    }
+    text
+}
+
 /// A scenario by suite name or by path to a TOML file.
 pub fn load(name_or_path: &str) -> Result<Scenario, ScenarioError> {
     let path = std::path::Path::new(name_or_path);

@@ -43,6 +43,33 @@ pub struct Card {
     pub baseline_test_rmse: f64,
 }
 
+impl Card {
+    /// The learning report for a person (paper Table 3: each network's RMSE on every set),
+    /// with the mean-λ* baseline for scale and where the card was written.
+    pub fn text(&self, card_path: &std::path::Path) -> String {
+        let mut out = format!(
+            "learning report (RMSE of λ̂* per window; mlp-d: mean of {} MC passes)\n",
+            self.mc_passes
+        );
+        out += &format!(
+            "{:<7} {:>8} {:>10} {:>8} {:>8} {:>8} {:>8}\n",
+            "network", "train", "validation", "test", "D", "W", "S"
+        );
+        for r in &self.learning {
+            out += &format!(
+                "{:<7} {:>8.4} {:>10.4} {:>8.4} {:>8.4} {:>8.4} {:>8.4}\n",
+                r.network, r.train, r.validation, r.test, r.dry, r.wet, r.snow
+            );
+        }
+        out + &format!(
+            "(predicting the mean λ* gives test RMSE {:.4}; training took {:.0} s; card: {})\n",
+            self.baseline_test_rmse,
+            self.training_seconds,
+            card_path.display()
+        )
+    }
+}
+
 fn rmse(windows: &Windows, mut predict: impl FnMut(&[f32]) -> f64) -> f64 {
     let sq: f64 = (0..windows.len())
         .map(|i| {

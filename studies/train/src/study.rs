@@ -250,6 +250,20 @@ pub struct ClosedLoopCard {
     pub rounds: Vec<Round>,
 }
 
+impl ClosedLoopCard {
+    /// The rounds as a table for a person: windows, validation RMSE and best epoch of each.
+    pub fn text(&self) -> String {
+        let mut out = "round  windows  validation RMSE  best epoch\n".to_owned();
+        for r in &self.rounds {
+            out += &format!(
+                "{:>5} {:>8} {:>16.4} {:>11}\n",
+                r.round, r.windows, r.validation_rmse, r.best_epoch
+            );
+        }
+        out
+    }
+}
+
 /// What `mlp-cl`'s DAgger training runs on, and where it writes.
 #[derive(Debug, Clone)]
 pub struct ClosedLoopOptions {

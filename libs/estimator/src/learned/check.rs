@@ -26,6 +26,80 @@ impl NetworkCheck {
     pub fn ok(&self) -> bool {
         self.problems.is_empty()
     }
+
+    /// The check for a person: one line when the file is fit to run, else a line per problem.
+    pub fn text(&self) -> String {
+        let name = self.file.display();
+        let used_by = self.variants.join(", ");
+        if self.ok() {
+            return format!(
+                "{name}: ok for {used_by} (dropout {}; on a dry runway's window λ̂* = {:.3}, the \
+                 true peak 0.17)\n",
+                self.dropout.unwrap_or(0.0),
+                self.dry_answer.unwrap_or(f32::NAN)
+            );
+        }
+        let mut out = format!("{name}: cannot run {used_by}:\n");
+        for p in &self.problems {
+            out.push_str(&format!("  - {p}\n"));
+        }
+        out
+    }
+}
+
+/// The kinds of network `variants` run on, each once, in their order; every kind when
+/// `variants` is empty. A variant that runs on no network is an error that names it.
+pub fn kinds_for(variants: &[VariantCode]) -> Result<Vec<NetworkKind>, String> {
+    let mut kinds: Vec<NetworkKind> = Vec::new();
+    for v in variants {
+        let Some(kind) = NetworkKind::of(*v) else {
+            let learned: Vec<&str> = VariantCode::ALL
+                .iter()
+                .filter(|v| NetworkKind::of(**v).is_some())
+                .map(|v| v.name())
+                .collect();
+            return Err(format!(
+                "`{v}` runs on no network; these variants do: {}",
+                learned.join(", ")
+            ));
+        };
+        if !kinds.contains(&kind) {
+            kinds.push(kind);
+        }
+    }
+    Ok(if kinds.is_empty() {
+        NetworkKind::ALL.to_vec()
+    } else {
+        kinds
+    })
+}
+
+/// Why the folder `dir` cannot serve, when some of its `checks` failed; `None` when all pass.
+/// Where the folder holds only some of the networks and `named` is false (every kind was
+/// checked), it says how to check just those it has — the common case of one retrained.
+pub fn failure(dir: &Path, checks: &[NetworkCheck], named: bool) -> Option<String> {
+    let failed = checks.iter().filter(|c| !c.ok()).count();
+    if failed == 0 {
+        return None;
+    }
+    let present: Vec<&NetworkCheck> = checks.iter().filter(|c| c.file.exists()).collect();
+    let hint = if !named && !present.is_empty() && present.len() < checks.len() {
+        let variants: Vec<&str> = present
+            .iter()
+            .flat_map(|c| c.variants.iter().copied())
+            .collect();
+        format!(
+            "; to check only the networks it has, name their variants: --estimators {}",
+            variants.join(",")
+        )
+    } else {
+        String::new()
+    };
+    Some(format!(
+        "{failed} of {} network files in {} cannot run{hint}",
+        checks.len(),
+        dir.display()
+    ))
 }
 
 /// The variants that run on a network of `kind`.
@@ -407,6 +481,54 @@ mod tests {
                 .iter()
                 .any(|p| p.contains("\"1.5\" is not a probability")),
             "{checks:?}"
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn the_kinds_checked_follow_the_variants_named() {
+        assert_eq!(kinds_for(&[]).unwrap(), NetworkKind::ALL.to_vec());
+        // kal runs on mlp-d's network: named with it, that network is checked once.
+        let kinds = kinds_for(&[VariantCode::MlpD, VariantCode::Kal, VariantCode::MlpS]).unwrap();
+        assert_eq!(kinds, vec![NetworkKind::Dropout, NetworkKind::Standard]);
+        let e = kinds_for(&[VariantCode::Rls]).unwrap_err();
+        assert!(
+            e.contains("`rls` runs on no network") && e.contains("mlp-cl"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn a_folder_with_some_networks_is_told_how_to_check_just_those() {
+        let dir = scratch("some");
+        let (tensors, dropout) = shipped(NetworkKind::Standard);
+        write(&dir, NetworkKind::Standard, &tensors, &dropout);
+        let checks = check_dir(&dir, NetworkKind::ALL);
+        let why = failure(&dir, &checks, false).unwrap();
+        assert!(
+            why.starts_with(&format!(
+                "{} of {} network files",
+                checks.len() - 1,
+                checks.len()
+            )),
+            "{why}"
+        );
+        assert!(why.ends_with("--estimators mlp-s"), "{why}");
+        // Named variants get no hint, and a folder that passes no failure.
+        assert!(!failure(&dir, &checks, true)
+            .unwrap()
+            .contains("--estimators"));
+        let only = check_dir(&dir, &[NetworkKind::Standard]);
+        assert_eq!(failure(&dir, &only, true), None);
+        assert!(
+            only[0].text().contains(": ok for mlp-s (dropout"),
+            "{}",
+            only[0].text()
+        );
+        assert!(
+            checks[1].text().contains("cannot run"),
+            "{}",
+            checks[1].text()
         );
         std::fs::remove_dir_all(&dir).unwrap();
     }
