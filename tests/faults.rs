@@ -196,16 +196,7 @@ fn inject(dir: &Path, mode: &str, victim: &str, fault: Fault, at_tick: usize) ->
     );
     assert_eq!(lost, 0, "{what}: messages missing before the fault");
 
-    assert!(
-        service_processes().is_empty(),
-        "{what}: orphans: {:?}",
-        service_processes()
-    );
-    assert!(
-        iceoryx_files() <= before,
-        "{what}: shared memory left behind: {:?}",
-        iceoryx_listing()
-    );
+    assert_cleaned_up(&what, before);
     Outcome { lost, messages }
 }
 

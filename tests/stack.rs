@@ -201,16 +201,7 @@ fn killing_a_service_stops_the_stack_and_the_next_run_is_clean() {
             stopped_after < Duration::from_secs(2),
             "{victim}: the stack took {stopped_after:?} to stop"
         );
-        assert!(
-            service_processes().is_empty(),
-            "{victim}: orphans left: {:?}",
-            service_processes()
-        );
-        assert!(
-            iceoryx_files() <= before,
-            "{victim}: shared memory left behind: {:?}",
-            iceoryx_listing()
-        );
+        assert_cleaned_up(victim, before);
     }
     let next = json(
         &slipstream()
@@ -293,15 +284,7 @@ fn sigint_shuts_everything_down_within_a_second() {
             "{}",
             String::from_utf8_lossy(&out.stderr)
         );
-        assert!(
-            service_processes().is_empty(),
-            "{signal}: {:?}",
-            service_processes()
-        );
-        assert!(
-            iceoryx_files() <= before,
-            "{signal}: shared memory left behind"
-        );
+        assert_cleaned_up(signal, before);
         // The recorder finished its file: it has its summary and the first second of the run.
         let inspect = slipstream()
             .args(["inspect", "interrupted.mcap"])

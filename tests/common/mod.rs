@@ -122,6 +122,21 @@ pub fn service_processes() -> Vec<(u32, String)> {
         .collect()
 }
 
+/// After a stack has ended (`what` says how): no service process is left, and iceoryx2 holds
+/// no more files than the `before` of [`iceoryx_files`] taken before it started.
+pub fn assert_cleaned_up(what: impl std::fmt::Display, before: usize) {
+    assert!(
+        service_processes().is_empty(),
+        "{what}: orphans left: {:?}",
+        service_processes()
+    );
+    assert!(
+        iceoryx_files() <= before,
+        "{what}: shared memory left behind: {:?}",
+        iceoryx_listing()
+    );
+}
+
 /// Kills a launcher and its services if a test fails half-way, so the next test starts clean.
 pub struct Guard(pub u32);
 
