@@ -108,4 +108,9 @@ def host_jitter(run_path: str | Path, histogram_path: str | Path) -> Iterator[st
     yield (f"stack ({s['scenario']}, {s['estimator']}, realtime): {s['ticks']} ticks, "
            f"{s['overruns']} overruns ({s['skipped_ticks']} ticks skipped), "
            f"{s['deadline_misses']} deadline misses, loop p99 {l['p99']:.0f} µs")
+    c = s.get("estimate_compute_us")
+    if c is not None:
+        by = f" (`{s['estimator_cmd']}`)" if s.get("estimator_cmd") else ""
+        yield (f"estimator{by}: each estimate in p50 {c['p50']:.1f} µs, p99 {c['p99']:.1f} µs, "
+               f"max {c['max']:.0f} µs")
     yield f"overruns / host late wakes: {s['overruns']} / {h['late_1ms']}"

@@ -81,12 +81,24 @@ pub struct LiveSummary {
     pub died: Option<String>,
 }
 
-/// Loop-latency percentiles [µs].
+/// Percentiles of a duration [µs]: the loop's latency, the estimator's compute.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Latency {
     pub p50: f64,
     pub p99: f64,
     pub max: f64,
+}
+
+impl Latency {
+    /// The percentiles of durations in nanoseconds (all 0 for none).
+    fn of_ns(mut ns: Vec<u64>) -> Self {
+        ns.sort_unstable();
+        Self {
+            p50: percentile(&ns, 0.5),
+            p99: percentile(&ns, 0.99),
+            max: percentile(&ns, 1.0),
+        }
+    }
 }
 
 /// What `slipstream run --json` prints: the fields of `sim --json` and the stack's timing.
@@ -105,6 +117,9 @@ pub struct StackSummary {
     /// What each deadline miss is put down to.
     pub miss_causes: MissCauses,
     pub loop_latency_us: Latency,
+    /// How long the estimator took for each estimate (its own `compute_ns`): our estimator
+    /// processes' and an `--estimator-cmd` program's alike.
+    pub estimate_compute_us: Latency,
     /// Ticks per second of wall time, from the first tick to the last.
     pub ticks_per_s: f64,
     /// The MCAP file written, if any.
@@ -210,6 +225,11 @@ impl StackSummary {
         text += &format!(
             "stack        {} mode, loop latency p50 {:.1} µs, p99 {:.1} µs, max {:.1} µs, {} deadline misses\n",
             summary.mode.name(), l.p50, l.p99, l.max, summary.deadline_misses
+        );
+        let c = summary.estimate_compute_us;
+        text += &format!(
+            "estimator    computed each estimate in p50 {:.1} µs, p99 {:.1} µs, max {:.1} µs\n",
+            c.p50, c.p99, c.max
         );
         if summary.deadline_misses > 0 {
             let c = summary.miss_causes;
@@ -599,8 +619,6 @@ fn summarise(
             }
         }
     }
-    let mut latencies = observed.latencies_ns;
-    latencies.sort_unstable();
     Ok(StackSummary {
         run,
         mode,
@@ -609,11 +627,8 @@ fn summarise(
         skipped_ticks: observed.skipped_ticks,
         overrun_events: observed.overrun_events,
         miss_causes: observed.miss_causes,
-        loop_latency_us: Latency {
-            p50: percentile(&latencies, 0.5),
-            p99: percentile(&latencies, 0.99),
-            max: percentile(&latencies, 1.0),
-        },
+        loop_latency_us: Latency::of_ns(observed.latencies_ns),
+        estimate_compute_us: Latency::of_ns(observed.estimate_compute_ns),
         ticks_per_s,
         recording: record.map(|p| p.display().to_string()),
         published,

@@ -17,6 +17,8 @@ pub(crate) struct Observed {
     pub summary: SummaryBuilder,
     pub final_truth: Option<Truth>,
     pub latencies_ns: Vec<u64>,
+    /// Each joined tick's estimate: how long the estimator computed it [ns].
+    pub estimate_compute_ns: Vec<u64>,
     pub misses: u64,
     pub overruns: u64,
     pub skipped_ticks: u64,
@@ -184,6 +186,12 @@ const MAX_OVERRUN_EVENTS: usize = 1000;
 const OVERRUN_SHADOW_TICKS: u64 = 10;
 
 impl Observed {
+    /// A tick joined from its samples: into the summary, with its estimate's compute time.
+    fn joined(&mut self, record: &TickRecord) {
+        self.summary.add(record);
+        self.estimate_compute_ns.push(record.estimate.compute_ns);
+    }
+
     /// A tick completed `now`: the run's span runs from the first to the last.
     fn mark_completed(&mut self, now: Instant) {
         self.span = Some((self.span.map_or(now, |(first, _)| first), now));
@@ -408,7 +416,7 @@ pub(crate) fn join_recording(
             _ => return Ok(()), // timing and log: read live
         }
         while let Some(record) = pending.next_complete() {
-            observed.summary.add(&record);
+            observed.joined(&record);
             if let Some(sink) = &mut sink {
                 sink.tick(&record)?;
             }
@@ -479,7 +487,7 @@ pub(crate) fn observe(
         observed.attribution.sample_steal();
         pending.drain(&channels, &mut observed)?;
         while let Some(record) = pending.next_complete() {
-            observed.summary.add(&record);
+            observed.joined(&record);
             observed.attribution.completed(&record);
             observed.mark_completed(Instant::now());
             if let Some(sink) = &mut sink {
