@@ -376,6 +376,16 @@ fn realtime_run_keeps_simulated_time() {
         "{summary}"
     );
     assert!(latency("p50") < 900.0, "{summary}");
+    // kal's estimates: most ticks only fill the window, every 5th runs the network (tens of µs).
+    let compute = |p: &str| summary["estimate_compute_us"][p].as_f64().unwrap();
+    assert!(
+        compute("p50") <= compute("p99") && compute("p99") <= compute("max"),
+        "{summary}"
+    );
+    assert!(
+        compute("p99") > compute("p50") && compute("p99") > 1.0,
+        "{summary}"
+    );
 }
 
 #[test]

@@ -111,6 +111,6 @@ def host_jitter(run_path: str | Path, histogram_path: str | Path) -> Iterator[st
     c = s.get("estimate_compute_us")
     if c is not None:
         by = f" (`{s['estimator_cmd']}`)" if s.get("estimator_cmd") else ""
-        yield (f"estimator{by}: each estimate in p50 {c['p50']:.1f} µs, p99 {c['p99']:.1f} µs, "
-               f"max {c['max']:.0f} µs")
+        yield (f"compute, the estimator's{by}, each estimate: p50 {c['p50']:.1f} µs, "
+               f"p99 {c['p99']:.1f} µs, max {c['max']:.1f} µs")
     yield f"overruns / host late wakes: {s['overruns']} / {h['late_1ms']}"

@@ -117,8 +117,9 @@ pub struct StackSummary {
     /// What each deadline miss is put down to.
     pub miss_causes: MissCauses,
     pub loop_latency_us: Latency,
-    /// How long the estimator took for each estimate (its own `compute_ns`): our estimator
-    /// processes' and an `--estimator-cmd` program's alike.
+    /// Each estimate's `compute_ns`, the wall time its estimator reports for it (in realtime
+    /// including any preemption): ours, and an `--estimator-cmd` program's where it fills the
+    /// field, as the Python package's `serve` does (0 where it does not).
     pub estimate_compute_us: Latency,
     /// Ticks per second of wall time, from the first tick to the last.
     pub ticks_per_s: f64,
@@ -228,7 +229,7 @@ impl StackSummary {
         );
         let c = summary.estimate_compute_us;
         text += &format!(
-            "estimator    computed each estimate in p50 {:.1} µs, p99 {:.1} µs, max {:.1} µs\n",
+            "compute      the estimator's, each estimate: p50 {:.1} µs, p99 {:.1} µs, max {:.1} µs\n",
             c.p50, c.p99, c.max
         );
         if summary.deadline_misses > 0 {
