@@ -119,6 +119,15 @@ if a is not None:
     check("Python rls within 1e-9 of ours on every estimate of dws", worst <= 1e-9, worst)
     check("and its σ too", worst_sigma <= 1e-9, worst_sigma)
     same_braking("Python rls brakes as ours", json.loads(theirs.stdout), json.loads(ours.stdout))
+    # The summary times the program's estimates as it reports them (`compute_ns`, from `serve`).
+    timed, ours_timed = (json.loads(r.stdout)["estimate_compute_us"] for r in (theirs, ours))
+    recorded = sorted(e.compute_ns for e in b)
+    median = recorded[(len(recorded) - 1) // 2] / 1000, recorded[len(recorded) // 2] / 1000
+    check("the summary's compute max is the Python estimator's slowest recorded estimate",
+          timed["max"] == recorded[-1] / 1000, (timed, recorded[-1]))
+    check("… and its median lies between the recorded middle ones",
+          median[0] <= timed["p50"] <= median[1], (timed, median))
+    check("… above ours", timed["p50"] > ours_timed["p50"], (timed, ours_timed))
 
     # 3. The same Python estimator over a recording: replay's RMSE row.
     report = json.loads(run("replay", f"{out_dir}/rust-rls.mcap", "--estimators", "rls", "--json",
