@@ -55,13 +55,7 @@ impl Progress for Bar {
 }
 
 pub fn run(args: ReplayArgs) -> Result<()> {
-    // Each variant once, in the order given.
-    let mut variants: Vec<VariantCode> = Vec::new();
-    for v in &args.estimators {
-        if !variants.contains(v) {
-            variants.push(*v);
-        }
-    }
+    let variants = VariantCode::each_once(&args.estimators);
     if variants.is_empty() {
         bail!("no estimator given");
     }

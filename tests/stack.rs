@@ -44,20 +44,6 @@ enum Joined {
     FromRecording,
 }
 
-/// `compute_ns` of every estimate a recording holds.
-fn recorded_compute_ns(path: &std::path::Path) -> Vec<u64> {
-    use slipstream_schemas::{Estimate, Sample};
-    let bytes = std::fs::read(path).unwrap();
-    let mut out = Vec::new();
-    slipstream_recorder::for_each_checked_message(&bytes, |m| {
-        if m.channel.topic == Estimate::TOPIC {
-            out.push(Estimate::from_cdr(&m.data).unwrap().compute_ns);
-        }
-    })
-    .unwrap();
-    out
-}
-
 #[test]
 fn lockstep_run_equals_sim_bit_for_bit() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
@@ -121,7 +107,12 @@ fn lockstep_run_equals_sim_bit_for_bit() {
         assert_eq!(run["published"], run["recorded"], "{scenario}/{estimator}");
         // The estimator's compute time in the summary is that of every recorded estimate.
         let recording = PathBuf::from(run["recording"].as_str().unwrap());
-        let mut compute = recorded_compute_ns(&scratch("").join(recording));
+        let mut compute: Vec<u64> = slipstream_replay::read(&scratch("").join(recording))
+            .unwrap()
+            .estimates
+            .iter()
+            .map(|e| e.compute_ns)
+            .collect();
         compute.sort_unstable();
         let us = |q: f64| slipstream_stats::quantile_u64(&compute, q) / 1000.0;
         let summary = &run["estimate_compute_us"];

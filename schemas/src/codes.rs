@@ -143,6 +143,20 @@ code_enum! {
     }
 }
 
+impl VariantCode {
+    /// `list` with each variant once, where it first appears (a command asked for one twice
+    /// runs it once).
+    pub fn each_once(list: &[Self]) -> Vec<Self> {
+        let mut out: Vec<Self> = Vec::with_capacity(list.len());
+        for v in list {
+            if !out.contains(v) {
+                out.push(*v);
+            }
+        }
+        out
+    }
+}
+
 code_enum! {
     /// Whether the controller closes the loop on the estimate or applies a constant torque.
     LoopMode, "loop mode" {
@@ -180,6 +194,16 @@ code_enum! {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn each_variant_once_in_the_order_first_given() {
+        use VariantCode::{Fuse, Gt, Kal, Rls};
+        assert_eq!(
+            VariantCode::each_once(&[Kal, Gt, Kal, Rls, Gt, Fuse]),
+            vec![Kal, Gt, Rls, Fuse]
+        );
+        assert!(VariantCode::each_once(&[]).is_empty());
+    }
 
     #[test]
     fn names_and_codes_round_trip() {

@@ -159,12 +159,7 @@ fn output_dirs(args: &EvalOptions) -> Result<(PathBuf, PathBuf, PathBuf)> {
 
 /// The estimators asked for, each once in the order given, or the loop's defaults.
 fn variants(args: &EvalOptions) -> Vec<VariantCode> {
-    let mut variants: Vec<VariantCode> = Vec::new();
-    for v in &args.estimators {
-        if !variants.contains(v) {
-            variants.push(*v);
-        }
-    }
+    let mut variants = VariantCode::each_once(&args.estimators);
     if variants.is_empty() {
         variants = default_variants(args.loop_mode);
     }
@@ -184,7 +179,8 @@ fn jobs(
         .map(|v| (*v, args.models.clone(), v.name().to_owned()))
         .collect();
     if let Some(dir) = &args.compare_models {
-        use slipstream_estimator::learned::{check::check_dir, NetworkKind};
+        use slipstream_estimator::learned::check::{check_dir, kinds_of};
+        use slipstream_estimator::learned::NetworkKind;
         let name = dir.file_name().map_or_else(
             || "compared".to_owned(),
             |n| n.to_string_lossy().into_owned(),
@@ -194,13 +190,7 @@ fn jobs(
             .copied()
             .filter(|v| NetworkKind::of(*v).is_some())
             .collect();
-        let mut kinds: Vec<NetworkKind> = Vec::new();
-        for kind in learned.iter().filter_map(|v| NetworkKind::of(*v)) {
-            if !kinds.contains(&kind) {
-                kinds.push(kind);
-            }
-        }
-        let problems: Vec<String> = check_dir(dir, &kinds)
+        let problems: Vec<String> = check_dir(dir, &kinds_of(&learned))
             .into_iter()
             .flat_map(|c| {
                 c.problems

@@ -186,14 +186,15 @@ impl Spec {
     pub fn parse(file: &str, text: &str) -> Result<Self, SpecError> {
         let src = Source { file, text };
         let raw: RawSpec = toml::from_str(text).map_err(|e| src.toml_error(&e))?;
-        let mut estimators = Vec::new();
-        for name in raw.estimators.get_ref() {
-            let v =
-                VariantCode::from_name(name.get_ref()).map_err(|e| src.at(name, e.to_string()))?;
-            if !estimators.contains(&v) {
-                estimators.push(v);
-            }
-        }
+        let named = raw
+            .estimators
+            .get_ref()
+            .iter()
+            .map(|name| {
+                VariantCode::from_name(name.get_ref()).map_err(|e| src.at(name, e.to_string()))
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        let estimators = VariantCode::each_once(&named);
         if estimators.is_empty() {
             return Err(src
                 .at(&raw.estimators, "name at least one estimator")

@@ -47,30 +47,35 @@ impl NetworkCheck {
     }
 }
 
-/// The kinds of network `variants` run on, each once, in their order; every kind when
-/// `variants` is empty. A variant that runs on no network is an error that names it.
-pub fn kinds_for(variants: &[VariantCode]) -> Result<Vec<NetworkKind>, String> {
+/// The kinds of network the learned ones of `variants` run on, each once, in their order.
+pub fn kinds_of(variants: &[VariantCode]) -> Vec<NetworkKind> {
     let mut kinds: Vec<NetworkKind> = Vec::new();
-    for v in variants {
-        let Some(kind) = NetworkKind::of(*v) else {
-            let learned: Vec<&str> = VariantCode::ALL
-                .iter()
-                .filter(|v| NetworkKind::of(**v).is_some())
-                .map(|v| v.name())
-                .collect();
-            return Err(format!(
-                "`{v}` runs on no network; these variants do: {}",
-                learned.join(", ")
-            ));
-        };
+    for kind in variants.iter().filter_map(|v| NetworkKind::of(*v)) {
         if !kinds.contains(&kind) {
             kinds.push(kind);
         }
     }
-    Ok(if kinds.is_empty() {
+    kinds
+}
+
+/// The kinds of network `variants` run on ([`kinds_of`]); every kind when `variants` is
+/// empty. A variant that runs on no network is an error that names it.
+pub fn kinds_for(variants: &[VariantCode]) -> Result<Vec<NetworkKind>, String> {
+    if let Some(v) = variants.iter().find(|v| NetworkKind::of(**v).is_none()) {
+        let learned: Vec<&str> = VariantCode::ALL
+            .iter()
+            .filter(|v| NetworkKind::of(**v).is_some())
+            .map(|v| v.name())
+            .collect();
+        return Err(format!(
+            "`{v}` runs on no network; these variants do: {}",
+            learned.join(", ")
+        ));
+    }
+    Ok(if variants.is_empty() {
         NetworkKind::ALL.to_vec()
     } else {
-        kinds
+        kinds_of(variants)
     })
 }
 
